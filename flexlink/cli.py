@@ -1,0 +1,91 @@
+"""The ``flexlink`` command line."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+__all__ = ["main"]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="flexlink")
+def main() -> None:
+    """FMI co-simulation of a single-link flexible robot arm (Chalhoub et al. 2006)."""
+
+
+@main.group()
+def fmus() -> None:
+    """Build and inspect flexlink's FMUs."""
+
+
+@fmus.command("build")
+@click.argument("names", nargs=-1)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("build/fmus"), show_default=True, help="Destination folder.")
+def fmus_build(names: tuple[str, ...], out_dir: Path) -> None:
+    """Build the FMUs NAMES (all by default) into OUT, reproducibly from the sources."""
+    from flexlink.fmus.build import FMU_SPECS, build_all
+
+    unknown = [n for n in names if n not in FMU_SPECS]
+    if unknown:
+        raise click.BadParameter(
+            f"unknown FMU(s) {', '.join(unknown)}; allowed: {', '.join(sorted(FMU_SPECS))}",
+            param_hint="NAMES",
+        )
+    for name, path in build_all(out_dir, list(names) or None).items():
+        click.echo(f"{name}: {path}")
+
+
+@main.group()
+def plant() -> None:
+    """Run the plant FMU on its own."""
+
+
+@plant.command("run")
+@click.option("--modes", type=click.Choice(["1", "2"]), default="2", show_default=True,
+              help="Number of elastic modes of the plant.")
+@click.option("--step", type=float, default=1e-3, show_default=True,
+              help="Communication step [s].")
+@click.option("--stop", type=float, default=5.0, show_default=True, help="Stop time [s].")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("runs/plant"), show_default=True, help="Output folder.")
+def plant_run(modes: str, step: float, stop: float, out_dir: Path) -> None:
+    """Drive the plant FMU with a paper-like torque profile through fmpy; write a CSV."""
+    import math
+
+    import numpy as np
+    from fmpy import simulate_fmu
+
+    from flexlink.fmus.build import cached_fmu
+    from flexlink.profiles import paper_like_torque
+
+    if not (math.isfinite(step) and step > 0):
+        raise click.BadParameter(f"{step!r}: must be finite and > 0", param_hint="--step")
+    if not (math.isfinite(stop) and stop >= step):
+        raise click.BadParameter(f"{stop!r}: must be finite and >= --step", param_hint="--stop")
+    fmu = cached_fmu("plant")
+    n = int(round(stop / step))
+    times = np.arange(n + 1) * step
+    signals = np.array([(t, paper_like_torque(t)) for t in times],
+                       dtype=[("time", float), ("tau", float)])
+    result = simulate_fmu(
+        str(fmu), start_time=0.0, stop_time=n * step, output_interval=step,
+        start_values={"n_modes": int(modes)}, input=signals,
+        output=["tau", "theta", "theta_dot", "q1", "q2", "tip_deflection", "energy"],
+    )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv = out_dir / "plant.csv"
+    names = result.dtype.names
+    np.savetxt(csv, np.column_stack([result[k] for k in names]), delimiter=",",
+               header=",".join(f'"{k}"' for k in names), comments="")
+    click.echo(f"plant ({modes} mode(s)), {n} steps of {step:g} s -> {csv}")
+    click.echo(f"  final theta              {result['theta'][-1]: .6f} rad")
+    click.echo(f"  max |tip deflection|     {np.abs(result['tip_deflection']).max() * 1e3: .3f} mm")
+    click.echo(f"  max |torque|             {np.abs(result['tau']).max(): .1f} N m")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

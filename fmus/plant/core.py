@@ -1,0 +1,74 @@
+"""The plant core: the link model and its zero-order-hold stepper, without FMI."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ...physics import LinkModel, LinkParameters
+from .integrator import ZohStepper
+
+__all__ = ["PlantCore", "OUTPUT_NAMES"]
+
+#: Output signals in the order :meth:`PlantCore.outputs` returns them.
+OUTPUT_NAMES = (
+    "theta", "q1", "q2", "theta_dot", "q1_dot", "q2_dot",
+    "tip_deflection", "tip_x", "tip_y", "energy",
+)
+
+
+class PlantCore:
+    """The flexible link advanced one communication step at a time.
+
+    Parameters
+    ----------
+    params : LinkParameters
+        Physical parameters (``n_modes`` 1 or 2).
+    initial_state : array_like
+        ``[theta, q1, q2, thetadot, q1dot, q2dot]``; with one mode the q2 entries
+        must be zero.
+    """
+
+    def __init__(self, params: LinkParameters, initial_state) -> None:
+        self.model = LinkModel(params)
+        self.stepper = ZohStepper(self.model)
+        full = np.asarray(initial_state, dtype=float)
+        if full.shape != (6,) or not np.all(np.isfinite(full)):
+            raise ValueError(f"initial_state = {initial_state!r}: need 6 finite numbers")
+        if self.model.n_modes == 1:
+            if full[2] != 0.0 or full[5] != 0.0:
+                raise ValueError(
+                    "q2_start and q2_dot_start must be 0 with n_modes = 1, "
+                    f"got {full[2]!r} and {full[5]!r}"
+                )
+            self.state = full[[0, 1, 3, 4]].copy()
+        else:
+            self.state = full.copy()
+
+    def step(self, tau: float, h: float) -> np.ndarray:
+        """Advance by ``h`` with ``tau`` held; return the new state."""
+        new = self.stepper.step(self.state, tau, h)
+        if not np.all(np.isfinite(new)):
+            raise FloatingPointError(f"the state became non-finite: {new}")
+        self.state = new
+        return new
+
+    def full_state(self) -> tuple[float, ...]:
+        """``(theta, q1, q2, thetadot, q1dot, q2dot)`` with zeros for absent modes."""
+        x = self.state
+        if self.model.n_modes == 1:
+            return (x[0], x[1], 0.0, x[2], x[3], 0.0)
+        return tuple(x)
+
+    def outputs(self) -> tuple[float, ...]:
+        """The signals of :data:`OUTPUT_NAMES` at the current state."""
+        m = self.model
+        theta, q1, q2, thetadot, q1dot, q2dot = self.full_state()
+        w = m.tip_shape[0] * q1 + (m.tip_shape[1] * q2 if m.n_modes == 2 else 0.0)
+        length = m.params.length
+        c, s = math.cos(theta), math.sin(theta)
+        return (
+            theta, q1, q2, thetadot, q1dot, q2dot,
+            w, length * c - w * s, length * s + w * c, m.energy(self.state),
+        )

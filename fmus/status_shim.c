@@ -1,0 +1,180 @@
+/*
+ * flexlink FMI 2.0 status shim.
+ *
+ * pythonfmu's runtime can only answer fmi2OK, fmi2Discard (do_step returned
+ * False) or fmi2Fatal (a Python exception, after which the instance is gone).
+ * FMI 2.0 wants fmi2Error for a bad input, a bad step or a forbidden call, with
+ * the instance still alive. This library is the FMU's binary: it loads
+ * pythonfmu's runtime (<modelIdentifier>_pythonfmu.so next to it), forwards
+ * every call, and answers fmi2Error when the Python slave logged a message with
+ * fmi2Error status during the call. Nothing else changes.
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+#ifndef INNER_SUFFIX
+#define INNER_SUFFIX "_pythonfmu.so"
+#endif
+
+typedef struct {
+    fmi2Component inner;
+    fmi2CallbackFunctions callbacks; /* handed to the runtime; must outlive it */
+    fmi2CallbackFunctions user;
+    int user_logging;
+    int error_logged;
+} Shim;
+
+static void* inner_lib = NULL;
+
+#define INNER(name) static name##TYPE* inner_##name = NULL;
+INNER(fmi2GetTypesPlatform) INNER(fmi2GetVersion) INNER(fmi2SetDebugLogging)
+INNER(fmi2Instantiate) INNER(fmi2FreeInstance) INNER(fmi2SetupExperiment)
+INNER(fmi2EnterInitializationMode) INNER(fmi2ExitInitializationMode) INNER(fmi2Terminate)
+INNER(fmi2Reset) INNER(fmi2GetReal) INNER(fmi2GetInteger) INNER(fmi2GetBoolean)
+INNER(fmi2GetString) INNER(fmi2SetReal) INNER(fmi2SetInteger) INNER(fmi2SetBoolean)
+INNER(fmi2SetString) INNER(fmi2GetFMUstate) INNER(fmi2SetFMUstate) INNER(fmi2FreeFMUstate)
+INNER(fmi2SerializedFMUstateSize) INNER(fmi2SerializeFMUstate) INNER(fmi2DeSerializeFMUstate)
+INNER(fmi2GetDirectionalDerivative) INNER(fmi2SetRealInputDerivatives)
+INNER(fmi2GetRealOutputDerivatives) INNER(fmi2DoStep) INNER(fmi2CancelStep)
+INNER(fmi2GetStatus) INNER(fmi2GetRealStatus) INNER(fmi2GetIntegerStatus)
+INNER(fmi2GetBooleanStatus) INNER(fmi2GetStringStatus)
+
+static int load_inner(void) {
+    if (inner_lib) return 1;
+    Dl_info info;
+    if (!dladdr((void*)&load_inner, &info) || !info.dli_fname) return 0;
+    char path[4096];
+    size_t n = strlen(info.dli_fname);
+    if (n < 3 || n + sizeof(INNER_SUFFIX) >= sizeof(path)) return 0;
+    memcpy(path, info.dli_fname, n - 3); /* drop ".so" */
+    strcpy(path + n - 3, INNER_SUFFIX);
+    inner_lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!inner_lib) return 0;
+#define LOAD(name) inner_##name = (name##TYPE*)dlsym(inner_lib, #name); if (!inner_##name) return 0;
+    LOAD(fmi2GetTypesPlatform) LOAD(fmi2GetVersion) LOAD(fmi2SetDebugLogging)
+    LOAD(fmi2Instantiate) LOAD(fmi2FreeInstance) LOAD(fmi2SetupExperiment)
+    LOAD(fmi2EnterInitializationMode) LOAD(fmi2ExitInitializationMode) LOAD(fmi2Terminate)
+    LOAD(fmi2Reset) LOAD(fmi2GetReal) LOAD(fmi2GetInteger) LOAD(fmi2GetBoolean)
+    LOAD(fmi2GetString) LOAD(fmi2SetReal) LOAD(fmi2SetInteger) LOAD(fmi2SetBoolean)
+    LOAD(fmi2SetString) LOAD(fmi2GetFMUstate) LOAD(fmi2SetFMUstate) LOAD(fmi2FreeFMUstate)
+    LOAD(fmi2SerializedFMUstateSize) LOAD(fmi2SerializeFMUstate) LOAD(fmi2DeSerializeFMUstate)
+    LOAD(fmi2GetDirectionalDerivative) LOAD(fmi2SetRealInputDerivatives)
+    LOAD(fmi2GetRealOutputDerivatives) LOAD(fmi2DoStep) LOAD(fmi2CancelStep)
+    LOAD(fmi2GetStatus) LOAD(fmi2GetRealStatus) LOAD(fmi2GetIntegerStatus)
+    LOAD(fmi2GetBooleanStatus) LOAD(fmi2GetStringStatus)
+    return 1;
+}
+
+static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
+                        fmi2String category, fmi2String message, ...) {
+    Shim* s = (Shim*)env;
+    char text[8192];
+    va_list args;
+    va_start(args, message);
+    vsnprintf(text, sizeof(text), message ? message : "", args);
+    va_end(args);
+    if (status >= fmi2Error) s->error_logged = 1;
+    if (s->user.logger && (s->user_logging || status >= fmi2Warning))
+        s->user.logger(s->user.componentEnvironment, instance, status, category, "%s", text);
+}
+
+/* The status of a call: the runtime's, raised to fmi2Error when an error was logged. */
+static fmi2Status settle(Shim* s, fmi2Status status) {
+    if (s->error_logged && status < fmi2Error) status = fmi2Error;
+    s->error_logged = 0;
+    return status;
+}
+
+const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char* fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
+                              fmi2String resources, const fmi2CallbackFunctions* functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn) {
+    if (!load_inner()) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment, name, fmi2Fatal, "logStatusFatal",
+                              "cannot load the pythonfmu runtime next to this binary: %s",
+                              dlerror());
+        return NULL;
+    }
+    Shim* s = (Shim*)calloc(1, sizeof(Shim));
+    if (!s) return NULL;
+    if (functions) s->user = *functions;
+    s->callbacks = s->user;
+    s->callbacks.logger = shim_logger;
+    s->callbacks.componentEnvironment = s;
+    s->user_logging = loggingOn;
+    /* Logging stays on inside so that error messages always reach the shim. */
+    s->inner = inner_fmi2Instantiate(name, type, guid, resources, &s->callbacks, visible, fmi2True);
+    if (!s->inner) { free(s); return NULL; }
+    s->error_logged = 0;
+    return s;
+}
+
+void fmi2FreeInstance(fmi2Component c) {
+    Shim* s = (Shim*)c;
+    if (!s) return;
+    inner_fmi2FreeInstance(s->inner);
+    free(s);
+}
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
+    Shim* s = (Shim*)c;
+    s->user_logging = on;
+    return settle(s, inner_fmi2SetDebugLogging(s->inner, fmi2True, n, cats));
+}
+
+#define S ((Shim*)c)
+#define FORWARD(call) return settle(S, call)
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0,
+                               fmi2Boolean sd, fmi2Real t1) {
+    FORWARD(inner_fmi2SetupExperiment(S->inner, td, tol, t0, sd, t1));
+}
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) { FORWARD(inner_fmi2EnterInitializationMode(S->inner)); }
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) { FORWARD(inner_fmi2ExitInitializationMode(S->inner)); }
+fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(inner_fmi2Terminate(S->inner)); }
+fmi2Status fmi2Reset(fmi2Component c) { FORWARD(inner_fmi2Reset(S->inner)); }
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) { FORWARD(inner_fmi2GetReal(S->inner, vr, n, v)); }
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) { FORWARD(inner_fmi2GetInteger(S->inner, vr, n, v)); }
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) { FORWARD(inner_fmi2GetBoolean(S->inner, vr, n, v)); }
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { FORWARD(inner_fmi2GetString(S->inner, vr, n, v)); }
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) { FORWARD(inner_fmi2SetReal(S->inner, vr, n, v)); }
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) { FORWARD(inner_fmi2SetInteger(S->inner, vr, n, v)); }
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) { FORWARD(inner_fmi2SetBoolean(S->inner, vr, n, v)); }
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) { FORWARD(inner_fmi2SetString(S->inner, vr, n, v)); }
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) { FORWARD(inner_fmi2GetFMUstate(S->inner, st)); }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) { FORWARD(inner_fmi2SetFMUstate(S->inner, st)); }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate* st) { FORWARD(inner_fmi2FreeFMUstate(S->inner, st)); }
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t* n) { FORWARD(inner_fmi2SerializedFMUstateSize(S->inner, st, n)); }
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[], size_t n) { FORWARD(inner_fmi2SerializeFMUstate(S->inner, st, b, n)); }
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate* st) { FORWARD(inner_fmi2DeSerializeFMUstate(S->inner, b, n, st)); }
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
+                                        const fmi2ValueReference z[], size_t nz,
+                                        const fmi2Real dv[], fmi2Real df[]) {
+    FORWARD(inner_fmi2GetDirectionalDerivative(S->inner, u, nu, z, nz, dv, df));
+}
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                       const fmi2Integer o[], const fmi2Real v[]) {
+    FORWARD(inner_fmi2SetRealInputDerivatives(S->inner, vr, n, o, v));
+}
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                        const fmi2Integer o[], fmi2Real v[]) {
+    FORWARD(inner_fmi2GetRealOutputDerivatives(S->inner, vr, n, o, v));
+}
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet) {
+    FORWARD(inner_fmi2DoStep(S->inner, t, h, noSet));
+}
+fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD(inner_fmi2CancelStep(S->inner)); }
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status* v) { FORWARD(inner_fmi2GetStatus(S->inner, k, v)); }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real* v) { FORWARD(inner_fmi2GetRealStatus(S->inner, k, v)); }
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer* v) { FORWARD(inner_fmi2GetIntegerStatus(S->inner, k, v)); }
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean* v) { FORWARD(inner_fmi2GetBooleanStatus(S->inner, k, v)); }
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String* v) { FORWARD(inner_fmi2GetStringStatus(S->inner, k, v)); }
