@@ -162,3 +162,25 @@ def test_invalid_parameters_are_all_reported():
     for fragment in ("n_modes = 3", "payload_mass = -1.0", "youngs_modulus = nan"):
         assert fragment in text
     assert isinstance(err.value, ValueError)
+
+
+def test_design_model_gains_are_the_physics_input_gain():
+    from flexlink.nominal import DesignModel
+
+    design = DesignModel()
+    for q in (0.0, 0.004, -0.02):
+        b = design.link.input_gain([q])
+        assert design.b1(q) == pytest.approx(b[0], rel=1e-12)
+        assert design.b2(q) == pytest.approx(b[1], rel=1e-12)
+
+
+def test_nominal_functions_as_printed():
+    from flexlink.nominal import g_hat_r1, g_hat_r2
+
+    # eq. 10 and eq. 28 evaluated by hand at x = (0.3, 0.01, 1.2, -0.5)
+    q, w, v = 0.01, 1.2, -0.5
+    den = 300 * q * q + 6
+    assert g_hat_r1(0.3, q, w, v) == pytest.approx(-q * (700 * w * v - 70 * w - 770000) / den)
+    assert g_hat_r1(0.3, q, w, v) == pytest.approx(7705.04 / 6.03, rel=1e-12)
+    assert g_hat_r2(0.3, q, w, v) == pytest.approx(
+        -q * (650000 * q * q + 60 * q * w * w - 780 * v + 80 * w + 930000) / den)
