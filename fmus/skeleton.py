@@ -142,7 +142,9 @@ class TableSlave(Fmi2Slave):
         self.initialised = False
         self._names: list[str] = []
         for var in self.VARIABLES:
-            setattr(self, var.name, var.start)
+            # An output may be a property computed on demand (read only when asked).
+            if not isinstance(getattr(type(self), var.name, None), property):
+                setattr(self, var.name, var.start)
             self._names.append(var.name)
             kind = _TYPES[var.type]
             variability = Fmi2Variability[var.resolved_variability]

@@ -14,7 +14,7 @@ __all__ = ["PlantCore", "OUTPUT_NAMES"]
 #: Output signals in the order :meth:`PlantCore.outputs` returns them.
 OUTPUT_NAMES = (
     "theta", "q1", "q2", "theta_dot", "q1_dot", "q2_dot",
-    "tip_deflection", "tip_x", "tip_y", "energy",
+    "tip_deflection", "tip_x", "tip_y",
 )
 
 
@@ -56,7 +56,7 @@ class PlantCore:
 
     def full_state(self) -> tuple[float, ...]:
         """``(theta, q1, q2, thetadot, q1dot, q2dot)`` with zeros for absent modes."""
-        x = self.state
+        x = self.state.tolist()
         if self.model.n_modes == 1:
             return (x[0], x[1], 0.0, x[2], x[3], 0.0)
         return tuple(x)
@@ -65,10 +65,11 @@ class PlantCore:
         """The signals of :data:`OUTPUT_NAMES` at the current state."""
         m = self.model
         theta, q1, q2, thetadot, q1dot, q2dot = self.full_state()
-        w = m.tip_shape[0] * q1 + (m.tip_shape[1] * q2 if m.n_modes == 2 else 0.0)
+        w = m.tip_deflection(self.state[1 : m.n_coordinates])
         length = m.params.length
         c, s = math.cos(theta), math.sin(theta)
-        return (
-            theta, q1, q2, thetadot, q1dot, q2dot,
-            w, length * c - w * s, length * s + w * c, m.energy(self.state),
-        )
+        return (theta, q1, q2, thetadot, q1dot, q2dot, w, length * c - w * s, length * s + w * c)
+
+    def energy(self) -> float:
+        """Mechanical energy ``T + U`` of the current state [J]."""
+        return self.model.energy(self.state)

@@ -108,31 +108,67 @@ class ZohStepper:
         self._a, _ = model.linear_system()
         m0 = model.rest_mass_matrix
         self._m0_inv = np.linalg.inv(m0)
-        # Sherman-Morrison: M(q) = M0 + (q^T M_q q) e1 e1^T.
         self._u = self._m0_inv[:, 0].copy()
-        self._modal_mass = model.modal_mass
-        self._centrifugal = model.modal_mass - model.stiffening
-        self._stiffness = model.stiffness
-        # Linear elastic acceleration: A[n:, 1:n] q.
-        self._a_elastic = self._a[n:, 1:n].copy()
+        self._nonlinear = self._build_nonlinear(model)
         self._cache: dict[float, tuple[_StepMatrices, int]] = {}
 
     def nonlinear_part(self, x: np.ndarray, tau: float) -> np.ndarray:
-        """``N(x, tau)``: accelerations minus their linear part at rest."""
-        n = self._n
-        q = x[1:n]
-        thetadot = x[n]
-        qdot = x[n + 1 :]
-        mq = self._modal_mass @ q
-        s = q @ mq
-        forces = np.empty(n)
-        forces[0] = tau - 2.0 * thetadot * (mq @ qdot)
-        forces[1:] = (thetadot * thetadot) * (self._centrifugal @ q) - self._stiffness @ q
-        u = self._u
-        acc = self._m0_inv @ forces
-        acc -= u * (s * (u @ forces) / (1.0 + s * u[0]))
-        acc -= self._a_elastic @ q
-        return acc
+        """``N(x, tau)``: accelerations minus their linear part at rest.
+
+        With ``M(q) = M0 + s e1 e1^T`` (``s = q^T M_q q``), Sherman-Morrison gives
+        ``M(q)^-1 F = M0^-1 F - u s (u . F) / (1 + s u_1)``, ``u = M0^-1 e1``. The
+        linear part ``M0^-1 [0, -K q]`` is dropped analytically rather than
+        subtracted, so no large terms cancel.
+        """
+        return self._nonlinear(x.tolist(), tau)
+
+    def _build_nonlinear(self, model: LinkModel):
+        # Scalar code on Python floats: for 2 or 3 coordinates it is ~6x faster
+        # than the same algebra on tiny numpy arrays (the step's hot path).
+        mq = model.modal_mass.tolist()
+        cen = (model.modal_mass - model.stiffening).tolist()
+        k = np.diag(model.stiffness).tolist()
+        mi = self._m0_inv.tolist()
+        u = self._u.tolist()
+        array = np.array
+        if model.n_modes == 1:
+            ((m11,),), ((c11,),), (k1,) = mq, cen, k
+            (a00, a01), (a10, a11) = mi
+            u0, u1 = u
+
+            def nonlinear(x, tau):
+                _, q, w, v = x
+                mq0 = m11 * q
+                s = q * mq0
+                f0 = tau - 2.0 * w * mq0 * v
+                g1 = w * w * c11 * q
+                corr = s * (u0 * f0 + u1 * (g1 - k1 * q)) / (1.0 + s * u0)
+                return array((a00 * f0 + a01 * g1 - u0 * corr, a10 * f0 + a11 * g1 - u1 * corr))
+
+            return nonlinear
+        (m11, m12), (m21, m22) = mq
+        (c11, c12), (c21, c22) = cen
+        k1, k2 = k
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = mi
+        u0, u1, u2 = u
+
+        def nonlinear(x, tau):
+            _, q1, q2, w, v1, v2 = x
+            mq1 = m11 * q1 + m12 * q2
+            mq2 = m21 * q1 + m22 * q2
+            s = q1 * mq1 + q2 * mq2
+            w2 = w * w
+            f0 = tau - 2.0 * w * (mq1 * v1 + mq2 * v2)
+            g1 = w2 * (c11 * q1 + c12 * q2)
+            g2 = w2 * (c21 * q1 + c22 * q2)
+            corr = s * (u0 * f0 + u1 * (g1 - k1 * q1) + u2 * (g2 - k2 * q2)) / (1.0 + s * u0)
+            return array((
+                a00 * f0 + a01 * g1 + a02 * g2 - u0 * corr,
+                a10 * f0 + a11 * g1 + a12 * g2 - u1 * corr,
+                a20 * f0 + a21 * g1 + a22 * g2 - u2 * corr,
+            ))
+
+        return nonlinear
 
     def _matrices(self, h: float) -> tuple[_StepMatrices, int]:
         cached = self._cache.get(h)
@@ -157,15 +193,16 @@ class ZohStepper:
             Step length [s], > 0.
         """
         mats, substeps = self._matrices(h)
-        nl = self.nonlinear_part
+        nl = self._nonlinear
+        half_exp, half_phi1 = mats.half_exp, mats.half_phi1
         for _ in range(substeps):
-            n_u = nl(x, tau)
-            ex = mats.half_exp @ x
-            a = ex + mats.half_phi1 @ n_u
-            n_a = nl(a, tau)
-            b = ex + mats.half_phi1 @ n_a
-            n_b = nl(b, tau)
-            c = mats.half_exp @ a + mats.half_phi1 @ (2.0 * n_b - n_u)
-            n_c = nl(c, tau)
+            n_u = nl(x.tolist(), tau)
+            ex = half_exp @ x
+            a = ex + half_phi1 @ n_u
+            n_a = nl(a.tolist(), tau)
+            b = ex + half_phi1 @ n_a
+            n_b = nl(b.tolist(), tau)
+            c = half_exp @ a + half_phi1 @ (2.0 * n_b - n_u)
+            n_c = nl(c.tolist(), tau)
             x = mats.full_exp @ x + mats.weights @ np.concatenate((n_u, n_a, n_b, n_c))
         return x

@@ -80,6 +80,12 @@ class FlexlinkPlant(TableSlave):
         self.core.step(self.tau, step_size)
         self._write(self.core.outputs())
 
+    @property
+    def energy(self) -> float:
+        """``T + U``, computed only when a master reads it."""
+        core = getattr(self, "core", None)
+        return core.energy() if core is not None else 0.0
+
     def _write(self, values) -> None:
         for name, value in zip(OUTPUT_NAMES, values, strict=True):
             setattr(self, name, value)
