@@ -1,0 +1,125 @@
+"""Observer design on the one-mode nominal model: linearisation, ZOH, pole placement.
+
+Everything here is computed in double precision at start-up from
+:class:`~flexlink.nominal.DesignModel` (exact ``b1``, ``b2``; nominal ``ghat_r1``
+eq. 10 and ``ghat_r2`` eq. 28); no coefficient is retyped.
+
+The linearisation at ``x = 0, tau = 0`` of ``f3 = ghat_r1 + b1 tau``,
+``f4 = ghat_r2 + b2 tau`` is taken by the complex-step derivative
+(``Im f(x + i h e_j) / h`` with ``h = 1e-30``: no subtractive cancellation, exact to
+rounding), checked against the analytic derivative in the tests. The torque term
+does not contribute to ``A`` at ``tau = 0``.
+
+Pole placement is Ackermann's formula for the single output ``theta``. It is
+ill-conditioned for this model (gains of order 1e5 from poles of order 10): the
+gains must come from these double-precision matrices, never from rounded digits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+from ...nominal import DesignModel
+
+__all__ = [
+    "C_THETA", "PUBLISHED_KBAR", "PAPER_POLES", "linearise", "zoh", "place_observer",
+    "place_current_estimator", "check_poles",
+]
+
+#: Output matrix: only the hub angle is measured.
+C_THETA = np.array([1.0, 0.0, 0.0, 0.0])
+
+#: The Luenberger gain of the paper's sliding-mode observer (section 5).
+PUBLISHED_KBAR = np.array([46.0, 55.606, 155791.0, 188164.0])
+
+#: The eigenvalues the paper assigns to ``A - kbar C`` (section 4).
+PAPER_POLES = (-10.0, -11.0, -12.0, -13.0)
+
+_CSTEP = 1e-30
+
+
+def linearise(design: DesignModel | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the nominal one-mode model linearised at ``x = 0, tau = 0``.
+
+    State ``[theta, q21, thetadot, q21dot]``; ``B = [0, 0, b1(0), b2(0)]``.
+    """
+    design = design or DesignModel()
+    a = np.zeros((4, 4))
+    a[0, 2] = a[1, 3] = 1.0
+    for j in range(4):
+        x = [0.0, 0.0, 0.0, 0.0]
+        x[j] = complex(0.0, _CSTEP)
+        a[2, j] = design.g_hat_r1(*x).imag / _CSTEP
+        a[3, j] = design.g_hat_r2(*x).imag / _CSTEP
+    b = np.array([0.0, 0.0, design.b1(0.0), design.b2(0.0)])
+    return a, b
+
+
+def zoh(a: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation ``(Ad, Bd)`` at the step ``h``."""
+    n = a.shape[0]
+    big = np.zeros((n + 1, n + 1))
+    big[:n, :n] = a * h
+    big[:n, n] = b * h
+    e = expm(big)
+    return e[:n, :n], e[:n, n].copy()
+
+
+def _char_poly(poles) -> np.ndarray:
+    coeffs = np.poly(np.asarray(poles, dtype=complex))
+    if np.abs(coeffs.imag).max() > 1e-9 * np.abs(coeffs).max():
+        raise ValueError(f"poles {list(poles)!r} are not closed under complex conjugation")
+    return coeffs.real
+
+
+def _ackermann(a: np.ndarray, c: np.ndarray, poles) -> np.ndarray:
+    """Gain ``l`` with ``eig(a - l c) = poles`` (Ackermann, single output row ``c``)."""
+    n = a.shape[0]
+    obs = np.empty((n, n))
+    row = c.copy()
+    for i in range(n):
+        obs[i] = row
+        row = row @ a
+    if np.linalg.cond(obs) > 1e14:
+        raise ValueError("the pair (A, C) is not observable enough for pole placement")
+    coeffs = _char_poly(poles)
+    phi = np.zeros((n, n))
+    power = np.eye(n)
+    for coef in coeffs[::-1]:
+        phi += coef * power
+        power = power @ a
+    e_n = np.zeros(n)
+    e_n[-1] = 1.0
+    return phi @ np.linalg.solve(obs, e_n)
+
+
+def place_observer(a: np.ndarray, poles, c: np.ndarray = C_THETA) -> np.ndarray:
+    """Continuous-time Luenberger gain ``kbar``: ``eig(A - kbar C) = poles``."""
+    return _ackermann(a, c, poles)
+
+
+def place_current_estimator(ad: np.ndarray, s_poles, h: float,
+                            c: np.ndarray = C_THETA) -> np.ndarray:
+    """Gain ``L`` of the current estimator ``xhat = xbar + L (y - C xbar)``.
+
+    The estimation error obeys ``e_k = (I - L C) Ad e_(k-1)``; its eigenvalues are
+    placed at ``z = exp(s h)`` for the continuous-time poles ``s_poles``. That is
+    Ackermann's formula for the pair ``(Ad, C Ad)``.
+    """
+    z = np.exp(np.asarray(s_poles, dtype=complex) * h)
+    return _ackermann(ad, c @ ad, z)
+
+
+def check_poles(poles, what: str) -> list[complex]:
+    """Validate a pole set (finite, strictly stable, conjugate-closed)."""
+    out = [complex(p) for p in poles]
+    for p in out:
+        if not (math.isfinite(p.real) and math.isfinite(p.imag)):
+            raise ValueError(f"{what}: pole {p} is not finite")
+        if p.real >= 0.0:
+            raise ValueError(f"{what}: pole {p} must have a negative real part")
+    _char_poly(out)
+    return out
