@@ -105,6 +105,11 @@ FMU_SPECS: dict[str, FmuSpec] = {
         "FlexlinkPlant", "plant", "fmus/plant/slave",
         ("fmus/plant/core", "fmus/plant/integrator", "fmus/plant/slave"),
     ),
+    "observer": FmuSpec(
+        "FlexlinkObserver", "observer", "fmus/observer/slave",
+        ("nominal", "fmus/observer/design", "fmus/observer/luenberger",
+         "fmus/observer/sliding", "fmus/observer/slave"),
+    ),
 }
 
 # ------------------------------------------------------------------- units
@@ -114,6 +119,7 @@ _BASE_UNITS: dict[str, dict[str, int]] = {
     "rad/s2": {"rad": 1, "s": -2},
     "m": {"m": 1},
     "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
     "kg": {"kg": 1},
     "N.m": {"kg": 1, "m": 2, "s": -2},
     "Pa": {"kg": 1, "m": -1, "s": -2},

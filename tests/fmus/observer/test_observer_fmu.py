@@ -1,0 +1,170 @@
+"""The observer FMU through fmpy: validation, feedthrough, errors, agreement with the cores."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from flexlink.fmus.observer.luenberger import LuenbergerCore
+from flexlink.fmus.observer.sliding import SlidingModeCore
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from ..helpers import Instance, instance
+
+ESTIMATES = ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")
+PAPER_X0 = [0.1, 0.004, 0.2, 0.5]
+
+
+def _sliding(fmu, name="smo", **params):
+    """Instantiate with kind = sliding-mode (a String parameter: set by hand)."""
+    inst = Instance(fmu, name)
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    inst.slave.setString([inst.vr["kind"]], ["sliding-mode"])
+    inst.set(**params)
+    inst.slave.exitInitializationMode()
+    return inst
+
+
+def _error_text(inst, call) -> str:
+    with pytest.raises(FMICallException) as err:
+        call()
+    assert err.value.status == 3  # fmi2Error
+    return " ".join(text for status, text in inst.messages if status == 3)
+
+
+def test_validates_clean_with_string_parameter(observer_fmu):
+    assert validate_fmu(str(observer_fmu)) == []
+    md = read_model_description(str(observer_fmu))
+    by_name = {v.name: v for v in md.modelVariables}
+    assert by_name["kind"].type == "String" and by_name["kind"].start == "luenberger"
+    assert by_name["theta"].unit == "rad" and by_name["tau"].unit == "N.m"
+    outputs = {o.variable.name: o for o in md.outputs}
+    assert set(outputs) == {*ESTIMATES, "innovation"}
+    for out in outputs.values():  # feedthrough from theta only, never from tau
+        assert [d.name for d in out.dependencies] == ["theta"]
+
+
+def test_estimate_at_a_point_uses_the_measurement_at_that_point(observer_fmu):
+    h = 1e-3
+    core = LuenbergerCore(initial_estimate=PAPER_X0)
+    core.start(h)
+    with instance(observer_fmu, "feed") as obs:
+        got0 = obs.get(*ESTIMATES, "innovation")
+        assert got0 == pytest.approx([*core.correct(0.0), -0.1], rel=1e-12, abs=1e-15)
+        obs.set(theta=0.01)  # no doStep: the outputs must follow theta at once
+        want = core.correct(0.01)
+        assert obs.get(*ESTIMATES) == pytest.approx(list(want), rel=1e-12)
+        assert obs.get("innovation")[0] == pytest.approx(0.01 - 0.1, rel=1e-12)
+        before = obs.get(*ESTIMATES)
+        obs.set(tau=100.0)  # the torque acts only through the next prediction
+        assert obs.get(*ESTIMATES) == before
+        obs.slave.doStep(0.0, h)
+        core.predict(100.0, h)
+        obs.set(theta=0.02)
+        assert obs.get(*ESTIMATES) == pytest.approx(list(core.correct(0.02)), rel=1e-12)
+
+
+def test_luenberger_fmu_matches_core_with_changing_step(observer_fmu):
+    rng = np.random.default_rng(4)
+    steps = [1e-3] * 20 + [5e-4] * 20 + [2e-3] * 10
+    core = LuenbergerCore(initial_estimate=[0.0, 0.0, 0.0, 0.0])
+    core.start(1e-3)
+    t = 0.0
+    with instance(observer_fmu, "steps", theta_hat_start=0.0, q1_hat_start=0.0,
+                  theta_dot_hat_start=0.0, q1_dot_hat_start=0.0) as obs:
+        for h in steps:
+            theta, tau = rng.normal(0.0, 0.1), rng.normal(0.0, 50.0)
+            obs.set(theta=theta)
+            want = core.correct(theta)
+            assert obs.get(*ESTIMATES) == pytest.approx(list(want), rel=1e-10, abs=1e-14)
+            obs.set(tau=tau)
+            obs.slave.doStep(t, h)
+            core.predict(tau, h)
+            t += h
+    assert set(core._cache) == {1e-3, 5e-4, 2e-3}  # the gain follows the step
+
+
+def test_sliding_mode_fmu_matches_core_and_feedthrough(observer_fmu):
+    core = SlidingModeCore(initial_estimate=PAPER_X0, internal_step=5e-5)
+    obs = _sliding(observer_fmu, internal_step=5e-5)
+    try:
+        for k in range(10):
+            theta = 0.001 * k
+            obs.set(theta=theta)
+            core.correct(theta)
+            assert obs.get(*ESTIMATES) == pytest.approx(list(core.estimate), rel=1e-12)
+            assert obs.get("innovation")[0] == pytest.approx(core.innovation, rel=1e-12)
+            states = obs.get(*ESTIMATES)
+            obs.set(theta=theta + 0.5)  # states integrate theta held from t_(k-1)...
+            assert obs.get(*ESTIMATES) == states
+            assert obs.get("innovation")[0] == pytest.approx(core.innovation + 0.5)  # ...not this
+            obs.set(theta=theta, tau=20.0)
+            obs.slave.doStep(k * 1e-3, 1e-3)
+            core.predict(theta, 20.0, 1e-3)
+    finally:
+        obs.free()
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_theta_is_an_error_naming_time_and_variable(observer_fmu, value):
+    with instance(observer_fmu, "bad_theta") as obs:
+        obs.slave.doStep(0.0, 1e-3)
+        before = obs.get(*ESTIMATES, "innovation")
+        text = _error_text(obs, lambda: obs.set(theta=value))
+        assert "theta" in text and str(value) in text and "t = 0.001 s" in text
+        after = obs.get(*ESTIMATES, "innovation")
+        assert after == before and all(np.isfinite(after))
+        text = _error_text(obs, lambda: obs.slave.doStep(1e-3, 1e-3))
+        assert "failed earlier" in text
+
+
+def test_non_finite_torque_is_an_error(observer_fmu):
+    with instance(observer_fmu, "bad_tau") as obs:
+        obs.set(tau=float("nan"))
+        text = _error_text(obs, lambda: obs.slave.doStep(0.0, 1e-3))
+        assert "tau" in text and "nan" in text
+        assert all(np.isfinite(obs.get(*ESTIMATES)))
+
+
+def test_diverging_estimate_is_an_error_not_nan(observer_fmu):
+    # The published sliding-mode observer, open loop with a constant torque: its
+    # q21 estimate drifts past the 1 m bound within a fraction of a second.
+    obs = _sliding(observer_fmu, "diverge", internal_step=2e-5)
+    try:
+        with pytest.raises(FMICallException) as err:
+            for k in range(2000):
+                obs.set(theta=0.0, tau=200.0)
+                obs.slave.doStep(k * 1e-3, 1e-3)
+        assert err.value.status == 3
+        text = " ".join(t for s, t in obs.messages if s == 3)
+        assert "diverged" in text and "_hat" in text and "t = " in text
+        assert all(np.isfinite(obs.get(*ESTIMATES, "innovation")))
+    finally:
+        obs.slave.freeInstance()
+
+
+@pytest.mark.parametrize(
+    ("params", "fragment"),
+    [({"flex_pole_re": 10.0}, "negative real part"),
+     ({"rigid_pole_1": float("nan")}, "not finite"),
+     ({"communication_step": 0.0}, "communication_step = 0.0")],
+)
+def test_bad_parameters_are_errors(observer_fmu, params, fragment):
+    obs = Instance(observer_fmu, "bad_param")
+    obs.slave.setupExperiment(startTime=0.0)
+    obs.slave.enterInitializationMode()
+    obs.set(**params)
+    assert fragment in _error_text(obs, obs.slave.exitInitializationMode)
+    obs.slave.freeInstance()
+
+
+def test_bad_kind_is_an_error(observer_fmu):
+    obs = Instance(observer_fmu, "bad_kind")
+    obs.slave.setupExperiment(startTime=0.0)
+    obs.slave.enterInitializationMode()
+    obs.slave.setString([obs.vr["kind"]], ["kalman"])
+    text = _error_text(obs, obs.slave.exitInitializationMode)
+    assert "kind = 'kalman'" in text and "luenberger" in text
+    obs.slave.freeInstance()
