@@ -18,23 +18,28 @@ together from one augmented matrix exponential) depend only on ``h`` and are
 cached, so a step costs four evaluations of ``N`` and a handful of small
 matrix-vector products, with no Newton iteration and no step-size control.
 
-Measured against the alternatives on the two-mode plant with the paper's torque
-profile (``benchmarks/bench_plant.py`` and ``tests/fmus/plant/test_integrator.py``):
+Measured against the alternatives (``benchmarks/bench_integrators.py``: two-mode
+plant, 1 s of :func:`flexlink.profiles.paper_like_torque` at a 1 ms communication
+step, largest error against an rtol 1e-11 DOP853 solve; one run):
 
-* a warm-started ``scipy.integrate.solve_ivp`` (``Radau`` or ``LSODA``, rtol 1e-9)
-  per 1 ms step costs 1-4 ms of Python overhead per step: 10-40x over budget;
-* explicit RK4 needs about 10 substeps per ms to keep the 1665 rad/s mode's phase
-  error below 1e-6 m of tip deflection over 5 s (40 right-hand sides per step);
-* ETDRK4 is exact for the linear part, so its error comes from the nonlinear
-  remainder, which on the two-mode plant carries the 1665 rad/s mode (the elastic
-  forces seen through the q-dependent hub inertia, Coriolis and centrifugal
-  terms). Over 1 s of the paper-like torque profile
-  (:func:`flexlink.profiles.paper_like_torque`) the largest error against an
-  rtol 1e-11 solution is, per internal step: 1 ms: 2.9e-7 rad in theta and
-  6.6e-7 m in tip deflection; 0.5 ms: 1.9e-8 rad (the method converges at
-  order 4-5). With one mode, 1 ms already gives about 1e-9 rad.
-* Freezing the linear part at the current ``q^T M q`` (cached per quantised
-  value) removed only a factor 4 of that error, so it was not kept.
+=================================  ==========  =============  ===========
+method                             µs / step   theta [rad]    tip [m]
+=================================  ==========  =============  ===========
+``solve_ivp`` Radau, rtol 1e-9     27 952      3.5e-13        7.9e-13
+``solve_ivp`` LSODA, rtol 1e-9     2 489       1.9e-10        4.3e-10
+RK4, 10 substeps                   593         4.2e-7         9.6e-7
+ETDRK4, 1 ms internal step         (half)      2.9e-7         6.6e-7
+ETDRK4, 0.5 ms internal step       25.9        1.9e-8         4.4e-8
+=================================  ==========  =============  ===========
+
+scipy's integrators are accurate but cost milliseconds of Python overhead per
+communication step; explicit RK4 needs many substeps for the 1665 rad/s mode.
+ETDRK4 is exact for the linear part, so its error comes from the nonlinear
+remainder, which on the two-mode plant carries the fast mode (the elastic forces
+seen through the q-dependent hub inertia, Coriolis and centrifugal terms); it
+converges at order 4-5 in the internal step. Freezing the linear part at the
+current ``q^T M q`` (cached per quantised value) removed only a factor 4 of that
+error, so it was not kept.
 
 Internal steps are therefore at most :data:`MAX_INTERNAL_STEP` = 0.5 ms: a 1 ms
 communication step takes two ETDRK4 steps, and longer steps are split into equal
@@ -93,6 +98,8 @@ class ZohStepper:
     ----------
     model : LinkModel
         The physics core.
+    max_internal_step : float
+        Longest ETDRK4 step [s]; longer steps are split into equal substeps.
 
     Notes
     -----
@@ -101,8 +108,11 @@ class ZohStepper:
     for several instances alike.
     """
 
-    def __init__(self, model: LinkModel) -> None:
+    def __init__(self, model: LinkModel, max_internal_step: float = MAX_INTERNAL_STEP) -> None:
+        if not max_internal_step > 0:
+            raise ValueError(f"max_internal_step = {max_internal_step!r}: must be > 0")
         self.model = model
+        self.max_internal_step = float(max_internal_step)
         n = model.n_coordinates
         self._n = n
         self._a, _ = model.linear_system()
@@ -173,7 +183,7 @@ class ZohStepper:
     def _matrices(self, h: float) -> tuple[_StepMatrices, int]:
         cached = self._cache.get(h)
         if cached is None:
-            substeps = max(1, math.ceil(h / MAX_INTERNAL_STEP - 1e-9))
+            substeps = max(1, math.ceil(h / self.max_internal_step - 1e-9))
             cached = (_StepMatrices(self._a, h / substeps, self._n), substeps)
             if len(self._cache) > 64:
                 self._cache.clear()
