@@ -105,6 +105,16 @@ FMU_SPECS: dict[str, FmuSpec] = {
         "FlexlinkPlant", "plant", "fmus/plant/slave",
         ("fmus/plant/core", "fmus/plant/integrator", "fmus/plant/slave"),
     ),
+    "csmc": FmuSpec(
+        "FlexlinkCsmc", "csmc", "fmus/controllers/slave",
+        ("nominal", "fmus/controllers/fuzzy", "fmus/controllers/sliding",
+         "fmus/controllers/slave"),
+    ),
+    "fsmc": FmuSpec(
+        "FlexlinkFsmc", "fsmc", "fmus/controllers/slave",
+        ("nominal", "fmus/controllers/fuzzy", "fmus/controllers/sliding",
+         "fmus/controllers/slave"),
+    ),
     "observer": FmuSpec(
         "FlexlinkObserver", "observer", "fmus/observer/slave",
         ("nominal", "fmus/observer/design", "fmus/observer/luenberger",

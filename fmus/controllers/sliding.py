@@ -1,0 +1,304 @@
+"""Sliding-mode controllers of Chalhoub et al. (2006), section 3, without FMI.
+
+The design equation is ``thetaddot = g_r1(x) + b1(q) tau`` (eq. 9) with the exact
+``b1`` and the nominal drift ``ghat_r1`` (eq. 10), both from
+:class:`flexlink.nominal.DesignModel`. With ``x = (theta, q, thetadot, qdot)``:
+
+- tracking error and sliding variable (eq. 12-13): ``e = theta - theta_d``,
+  ``s = edot + lambda e`` (set-point: ``edot = thetadot``, ``xdd_d = 0``);
+- equivalent control (eq. 14): ``tau_eq = b1^-1 (-ghat_r1 + xdd_d - lambda edot)``;
+- boundary layer (eq. 19-22): ``tau = tau_eq - b1^-1 kbar sat(s / Phi)`` with
+  ``kbar = k - Phidot``, ``k = eta + F3`` and ``Phidot + lambda Phi = k``. Hence
+  ``kbar = lambda Phi``: eta acts on the torque only through Phi;
+- FSMC: eta from the eta-FIS of the normalised error ``e_n = (theta_d - theta)/theta_d``;
+- V2 law (eq. 23-27, optional): alpha from the alpha-FIS of ``s_n = (s0 - s)/s0``,
+  ``wdot`` from eq. 27 taken as an equality, ``w`` integrated from it and ``kbar``
+  from eq. 25. Algebraically eq. 25 with that ``wdot`` is ``kbar = alpha``: the
+  law cannot brake (see model-facts.md); it is here, behind a switch, so that the
+  claim is checked.
+
+Sampled-data semantics: at a sample ``t_k`` the outputs are a function of the
+inputs at ``t_k`` and of the internal states ``Phi_k``, ``w_k``
+(:meth:`SlidingModeCore.evaluate`); :meth:`SlidingModeCore.advance` then moves the
+states to ``t_k + h`` with ``k`` and ``wdot`` held (zero-order hold): Phi exactly
+(``Phi' = k - lambda Phi`` is linear), w by an Euler step.
+
+Initial boundary layer: ``Phi(0) = k(theta_d) / lambda``, the steady state of eq. 22
+for the ``k`` evaluated at the set-point (``Phidot(0) = 0``, so ``kbar = k`` at the
+start). With the CSMC's constant k this is what reproduces the paper's figures;
+with the default eta-FIS ``k(theta_d) = k`` at the rest start too (e_n = 1 and
+e_n = 0 both fire only "small").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from ...nominal import DesignModel
+from .fuzzy import MamdaniFis
+
+__all__ = [
+    "SmcParameters",
+    "V2Settings",
+    "ControlOutput",
+    "SlidingModeCore",
+    "sat",
+    "sliding_variable",
+    "normalised_error",
+    "equivalent_torque",
+    "boundary_layer_rate",
+    "advance_boundary_layer",
+    "v2_w_rate",
+    "v2_kbar",
+    "v2_window_active",
+    "V2_WINDOWS",
+]
+
+#: Readings of "activated when the percentage (s0 - s)/s0 * 100 is between 33 % and
+#: 2 %": 1 = that percentage (progress towards the surface) in [2, 33] %;
+#: 2 = the remaining part s/s0 in [2, 33] % (progress in [67, 98] %).
+V2_WINDOWS = {1: "progress in [2 %, 33 %]", 2: "remaining s/s0 in [2 %, 33 %]"}
+
+#: Tolerance on the activation instant, so that ``k * h`` rounding does not move it.
+_TIME_TOL = 1e-9
+
+
+def sat(x: float) -> float:
+    """Saturation: ``x`` clipped to ``[-1, 1]`` (eq. 19)."""
+    return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+
+
+def sliding_variable(theta: float, theta_dot: float, theta_d: float, lam: float):
+    """Tracking error and sliding variable (eq. 12-13) for a set-point.
+
+    Returns
+    -------
+    e, edot, s : float
+        ``e = theta - theta_d``, ``edot = thetadot``, ``s = edot + lambda e``.
+    """
+    e = theta - theta_d
+    return e, theta_dot, theta_dot + lam * e
+
+
+def normalised_error(theta: float, theta_d: float) -> float:
+    """``e_n = (theta_d - theta) / theta_d``, the eta-FIS input (theta_d != 0)."""
+    return (theta_d - theta) / theta_d
+
+
+def equivalent_torque(x, theta_d: float, lam: float, design: DesignModel) -> float:
+    """Equivalent control of eq. 14, ``b1^-1 (-ghat_r1 + xdd_d - lambda edot)``, xdd_d = 0."""
+    theta, q, theta_dot, q_dot = x
+    g = design.g_hat_r1(theta, q, theta_dot, q_dot)
+    return (-g - lam * theta_dot) / design.b1(q)
+
+
+def boundary_layer_rate(phi: float, k: float, lam: float) -> float:
+    """``Phidot = k - lambda Phi`` (eq. 22)."""
+    return k - lam * phi
+
+
+def advance_boundary_layer(phi: float, k: float, lam: float, h: float) -> float:
+    """Exact solution of eq. 22 over ``h`` with ``k`` held: ``Phi(t + h)``."""
+    steady = k / lam
+    return steady + (phi - steady) * math.exp(-lam * h)
+
+
+def v2_w_rate(alpha, eta, F3, phi_dot, w, s, e, edot) -> float:
+    """``wdot`` from eq. 27 taken as an equality.
+
+    ``wdot = (alpha - eta + Phidot - F3)(1 + w e^2) / (|s| e^2) - 2 edot w / e``.
+    Undefined for ``s = 0`` or ``e = 0``; the caller does not use V2 there.
+    """
+    e2 = e * e
+    return (alpha - eta + phi_dot - F3) * (1.0 + w * e2) / (abs(s) * e2) - 2.0 * edot * w / e
+
+
+def v2_kbar(eta, F3, phi_dot, w, w_dot, s, e, edot) -> float:
+    """``kbar`` from eq. 25: ``eta - Phidot + F3 + |s| d ln(1 + w e^2)/dt``."""
+    e2 = e * e
+    return eta - phi_dot + F3 + abs(s) * (w_dot * e2 + 2.0 * e * edot * w) / (1.0 + w * e2)
+
+
+def v2_window_active(s_n: float, window: int) -> bool:
+    """Whether V2 is active at normalised sliding variable ``s_n`` (see :data:`V2_WINDOWS`)."""
+    r = s_n if window == 1 else 1.0 - s_n
+    return 0.02 <= r <= 0.33
+
+
+@dataclass(frozen=True)
+class SmcParameters:
+    """Controller parameters.
+
+    Parameters
+    ----------
+    theta_d : float
+        Hub-angle set-point [rad]; must not be 0 (the normalised error divides by it).
+    lam : float
+        Sliding-surface slope lambda [1/s], > 0.
+    eta : float
+        Reaching gain eta [rad/s^2] of the CSMC (ignored when an eta-FIS is used).
+    F3 : float
+        Bound on ``|g_r1 - ghat_r1|`` [rad/s^2] (eq. 11).
+    t_on : float
+        Activation time [s]; the torque is 0 before it.
+    """
+
+    theta_d: float = math.pi / 2
+    lam: float = 40.0
+    eta: float = 11.0
+    F3: float = 12.5
+    t_on: float = 0.02
+
+    def validate(self) -> None:
+        """Raise ValueError naming every bad parameter."""
+        problems = []
+        for name in ("theta_d", "lam", "eta", "F3", "t_on"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                problems.append(f"{name} = {value!r}: must be finite")
+        if self.theta_d == 0.0:
+            problems.append(
+                "theta_d = 0.0: the normalised error e_n = (theta_d - theta)/theta_d and the "
+                "normalised s_n = (s0 - s)/s0 are undefined for a zero set-point"
+            )
+        if not self.lam > 0.0:
+            problems.append(f"lambda = {self.lam!r}: must be > 0")
+        if not self.eta >= 0.0:
+            problems.append(f"eta = {self.eta!r}: must be >= 0")
+        if not self.F3 >= 0.0:
+            problems.append(f"F3 = {self.F3!r}: must be >= 0")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+
+@dataclass(frozen=True)
+class V2Settings:
+    """The V2 law switch: off by default; ``window`` selects a reading (1 or 2)."""
+
+    enabled: bool = False
+    window: int = 1
+
+    def validate(self) -> None:
+        if self.window not in V2_WINDOWS:
+            raise ValueError(f"v2_window = {self.window!r}: allowed are 1 ({V2_WINDOWS[1]}) "
+                             f"and 2 ({V2_WINDOWS[2]})")
+
+
+class ControlOutput(NamedTuple):
+    """Everything the controller computes at one sample."""
+
+    tau: float
+    s: float
+    phi: float
+    eta: float
+    alpha: float
+    w: float
+    kbar: float
+    k: float
+    phi_dot: float
+    w_dot: float
+    v2_active: bool
+
+
+class SlidingModeCore:
+    """CSMC (constant eta) or FSMC (eta-FIS, optional V2 law), sample by sample.
+
+    Parameters
+    ----------
+    params : SmcParameters
+        Set-point, gains, activation time.
+    design : DesignModel, optional
+        Exact ``b1`` and nominal ``ghat_r1``; the paper's by default.
+    eta_fis : MamdaniFis, optional
+        The eta-FIS; ``None`` gives the CSMC (eta constant).
+    alpha_fis : MamdaniFis, optional
+        The alpha-FIS; needed for V2, evaluated for inspection when given.
+    v2 : V2Settings, optional
+        The V2 switch (off by default).
+
+    Notes
+    -----
+    ``s0`` (for ``s_n``) is ``s`` at the first sample that :meth:`advance` sees;
+    before it, ``s_n = 0``. If ``s0 = 0`` (started on the surface), ``s_n = 0``.
+    """
+
+    def __init__(
+        self,
+        params: SmcParameters,
+        design: DesignModel | None = None,
+        eta_fis: MamdaniFis | None = None,
+        alpha_fis: MamdaniFis | None = None,
+        v2: V2Settings | None = None,
+    ) -> None:
+        params.validate()
+        v2 = v2 or V2Settings()
+        v2.validate()
+        if v2.enabled and (eta_fis is None or alpha_fis is None):
+            raise ValueError("the V2 law needs both the eta-FIS and the alpha-FIS")
+        self.params = params
+        self.design = design or DesignModel()
+        self.eta_fis = eta_fis
+        self.alpha_fis = alpha_fis
+        self.v2 = v2
+        self.phi = self.k_of(params.theta_d) / params.lam
+        self.w = 0.0
+        self.s0: float | None = None
+
+    def eta_of(self, theta: float) -> float:
+        """eta at hub angle ``theta``: constant (CSMC) or from the eta-FIS."""
+        if self.eta_fis is None:
+            return self.params.eta
+        return self.eta_fis(normalised_error(theta, self.params.theta_d))
+
+    def k_of(self, theta: float) -> float:
+        """``k = eta + F3`` (eq. 18) at hub angle ``theta``."""
+        return self.eta_of(theta) + self.params.F3
+
+    def evaluate(self, t: float, x) -> ControlOutput:
+        """Outputs at sample time ``t`` for the state ``x = (theta, q, thetadot, qdot)``.
+
+        Pure in the internal states (Phi, w, s0 are not changed).
+        """
+        p = self.params
+        theta, q, theta_dot, q_dot = x
+        e, edot, s = sliding_variable(theta, theta_dot, p.theta_d, p.lam)
+        eta = self.eta_of(theta)
+        k = eta + p.F3
+        phi = self.phi
+        phi_dot = boundary_layer_rate(phi, k, p.lam)
+        s0 = s if self.s0 is None else self.s0
+        s_n = (s0 - s) / s0 if s0 != 0.0 else 0.0
+        alpha = self.alpha_fis(s_n) if self.alpha_fis is not None else 0.0
+        active = t >= p.t_on - _TIME_TOL
+        v2_on = (
+            self.v2.enabled and active and v2_window_active(s_n, self.v2.window)
+            and abs(s) * e * e > 1e-300
+        )
+        if v2_on:
+            w_dot = v2_w_rate(alpha, eta, p.F3, phi_dot, self.w, s, e, edot)
+            kbar = v2_kbar(eta, p.F3, phi_dot, self.w, w_dot, s, e, edot)
+        else:
+            w_dot = 0.0
+            kbar = k - phi_dot
+        if active:
+            b1 = self.design.b1(q)
+            tau = equivalent_torque(x, p.theta_d, p.lam, self.design) - kbar * sat(s / phi) / b1
+        else:
+            tau = 0.0
+        if not math.isfinite(tau):
+            raise FloatingPointError(f"the torque became non-finite ({tau!r}) at state {x!r}")
+        return ControlOutput(tau, s, phi, eta, alpha, self.w, kbar, k, phi_dot, w_dot, v2_on)
+
+    def advance(self, t: float, h: float, x) -> ControlOutput:
+        """Evaluate at ``t`` and move Phi and w to ``t + h`` (zero-order hold).
+
+        Returns the outputs at ``t`` (before the update).
+        """
+        if self.s0 is None:
+            self.s0 = x[2] + self.params.lam * (x[0] - self.params.theta_d)
+        out = self.evaluate(t, x)
+        self.phi = advance_boundary_layer(self.phi, out.k, self.params.lam, h)
+        self.w = self.w + h * out.w_dot
+        return out

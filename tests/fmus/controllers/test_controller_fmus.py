@@ -1,0 +1,155 @@
+"""The controller FMUs through fmpy: validation, feedthrough, bad input, parameters."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from flexlink.fmus.build import cached_fmu
+from flexlink.fmus.controllers.sliding import SlidingModeCore, SmcParameters
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+
+from ..helpers import Instance, instance
+
+STATES = ("theta", "q1", "theta_dot", "q1_dot")
+
+
+@pytest.fixture(scope="session", params=["csmc", "fsmc"])
+def controller(request, fmu_cache):
+    return request.param, cached_fmu(request.param, fmu_cache)
+
+
+def test_validates_clean(controller):
+    _, fmu = controller
+    assert validate_fmu(str(fmu)) == []
+
+
+def test_model_description_declares_feedthrough(controller):
+    name, fmu = controller
+    md = read_model_description(str(fmu))
+    index = {v.name: v for v in md.modelVariables}
+    deps = {out.variable.name: sorted(d.name for d in out.dependencies) for out in md.outputs}
+    assert deps["tau"] == sorted(STATES)
+    assert deps["s"] == ["theta", "theta_dot"]
+    assert deps["phi"] == []
+    if name == "fsmc":
+        assert deps["eta"] == ["theta"] and deps["w"] == []
+        assert deps["alpha"] == ["theta", "theta_dot"]
+        assert index["F3"].start == "7.5" and index["v2_enabled"].start == "false"
+    else:
+        assert index["F3"].start == "12.5" and index["eta"].start == "11"
+    assert index["tau"].unit == "N.m" and index["theta_d"].start == repr(math.pi / 2)
+
+
+def _outputs(inst, name):
+    names = ["tau", "s", "phi"] + (["eta", "alpha", "w"] if name == "fsmc" else [])
+    return dict(zip(names, inst.get(*names), strict=True))
+
+
+def test_feedthrough_matches_behaviour(controller):
+    """Setting an input changes only the outputs that declare it, at once, with no doStep.
+
+    Two states: inside the boundary layer (the torque depends on theta there) and
+    in the reaching phase with s_n between the alpha-FIS centres (alpha has a slope).
+    Over both, every declared dependency shows.
+    """
+    name, fmu = controller
+    md = read_model_description(str(fmu))
+    declared = {out.variable.name: {d.name for d in out.dependencies} for out in md.outputs}
+    theta_d = math.pi / 2
+    bases = [{"theta": theta_d - 0.01, "q1": 0.0004, "theta_dot": 0.45, "q1_dot": -0.02},
+             {"theta": 1.2, "q1": 0.001, "theta_dot": 0.3, "q1_dot": -0.02}]
+    seen = {out: set() for out in declared}
+    with instance(fmu, "ft") as inst:
+        for k in range(30):  # past t_on, so the torque is live
+            inst.slave.doStep(k * 1e-3, 1e-3)
+        for base in bases:
+            for inp in STATES:
+                inst.set(**base)
+                before = _outputs(inst, name)
+                inst.set(**{inp: base[inp] + 1e-3})
+                after = _outputs(inst, name)
+                for out in before:
+                    if after[out] != before[out]:
+                        assert inp in declared[out], (out, inp)
+                        seen[out].add(inp)
+        assert seen == declared
+        # The torque read at t_k is the core's, from the inputs set at t_k.
+        x = tuple(bases[0].values())
+        inst.set(**bases[0])
+        tau = inst.get("tau")[0]
+        if name == "csmc":
+            core = SlidingModeCore(SmcParameters())
+            for k in range(30):
+                core.advance(k * 1e-3, 1e-3, (0.0, 0.0, 0.0, 0.0))
+            assert tau == pytest.approx(core.evaluate(0.03, x).tau, rel=1e-12)
+            assert tau != 0.0
+
+
+def test_torque_is_zero_before_activation(controller):
+    _, fmu = controller
+    with instance(fmu, "off") as inst:
+        for k in range(25):
+            inst.set(theta=0.0, q1=0.0005, theta_dot=0.0, q1_dot=0.0)
+            tau = inst.get("tau")[0]
+            assert (tau == 0.0) == (k < 20), k
+            inst.slave.doStep(k * 1e-3, 1e-3)
+
+
+def _error_text(inst, call):
+    from fmpy.fmi1 import FMICallException
+
+    with pytest.raises(FMICallException) as err:
+        call()
+    assert err.value.status == 3  # fmi2Error
+    return " ".join(text for status, text in inst.messages if status == 3)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_input_is_an_error_and_never_a_nan_torque(controller, value):
+    _, fmu = controller
+    with instance(fmu, "nan") as inst:
+        for k in range(25):
+            inst.slave.doStep(k * 1e-3, 1e-3)
+        good = inst.get("tau")[0]
+        text = _error_text(inst, lambda: inst.set(q1_dot=value))
+        assert "q1_dot" in text and str(value) in text
+        assert inst.get("tau")[0] == good
+        text = _error_text(inst, lambda: inst.slave.doStep(0.025, 1e-3))
+        assert inst.get("tau")[0] == good
+
+
+@pytest.mark.parametrize(("param", "value", "fragment"), [
+    ("theta_d", 0.0, "theta_d = 0.0"), ("lambda", -1.0, "lambda = -1.0"),
+    ("F3", float("nan"), "F3 = nan")])
+def test_bad_parameter_is_an_error(controller, param, value, fragment):
+    _, fmu = controller
+    inst = Instance(fmu, "bad")
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    inst.set(**{param: value})
+    text = _error_text(inst, inst.slave.exitInitializationMode)
+    assert fragment in text
+    if param == "theta_d":
+        assert "normalised error" in text
+    inst.slave.freeInstance()
+
+
+@pytest.mark.parametrize(("param", "value", "fragment"), [
+    ("eta_c1", 2.0, "strictly increasing"), ("eta_small_c", 50.0, "overlap"),
+    ("v2_window", 3, "v2_window = 3")])
+def test_bad_fuzzy_parameter_is_an_error(fmu_cache, param, value, fragment):
+    inst = Instance(cached_fmu("fsmc", fmu_cache), "badfis")
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    inst.set(**{param: value})
+    assert fragment in _error_text(inst, inst.slave.exitInitializationMode)
+    inst.slave.freeInstance()
+
+
+def test_initial_outputs_from_parameters(fmu_cache):
+    with instance(cached_fmu("csmc", fmu_cache), "init", eta=5.0, F3=3.0) as inst:
+        s, phi = inst.get("s", "phi")
+        assert phi == pytest.approx(8.0 / 40.0, rel=1e-14)
+        assert s == pytest.approx(-40.0 * math.pi / 2, rel=1e-14)
