@@ -87,5 +87,157 @@ def plant_run(modes: str, step: float, stop: float, out_dir: Path) -> None:
     click.echo(f"  max |torque|             {np.abs(result['tau']).max(): .1f} N m")
 
 
+@main.group()
+def cosim() -> None:
+    """Co-simulate plant, observer and controller FMUs."""
+
+
+def _fail(message: str, code: int = 2) -> None:
+    click.echo(f"Error: {message}", err=True)
+    sys.exit(code)
+
+
+@cosim.command("run")
+@click.option("--controller", type=click.Choice(["csmc", "fsmc"]), default=None,
+              help="Controller FMU (preset; default fsmc).")
+@click.option("--states", type=click.Choice(["observer", "true"]), default=None,
+              help="Controller states from the observer or the plant (default observer).")
+@click.option("--plant-modes", type=click.Choice(["1", "2"]), default=None,
+              help="Elastic modes of the plant (default 2).")
+@click.option("--step", type=float, default=None, help="Communication step [s] (default 1e-3).")
+@click.option("--stop", type=float, default=None, help="Stop time [s] (default 5).")
+@click.option("--theta-d", type=float, default=None, help="Hub-angle set-point [rad].")
+@click.option("--param", "params", multiple=True, metavar="INSTANCE.NAME=VALUE",
+              help="Set a parameter of an instance (repeatable).")
+@click.option("--config", "config", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="A system described in TOML (instead of a preset).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("runs/latest"), show_default=True, help="Output folder.")
+@click.option("--rerun", "rerun", default="save", show_default=True,
+              metavar="save|spawn|connect[=URL]|off", help="Where to stream the signals.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
+def cosim_run(controller, states, plant_modes, step, stop, theta_d, params, config, out_dir,
+              rerun, as_json) -> None:
+    """Run the closed loop (a preset of the paper's scenarios, or --config FILE)."""
+    import json
+    import math
+
+    from flexlink.fmus.build import FMU_SPECS, cached_fmu
+    from flexlink.orchestrator.errors import ConfigError
+    from flexlink.orchestrator.job import run_job
+    from flexlink.orchestrator.rerun_sink import parse_rerun_mode
+    from flexlink.orchestrator.system import (
+        apply_parameter,
+        load_system,
+        parse_parameter_override,
+        preset,
+    )
+
+    problems = []
+    for name, value in (("--step", step), ("--stop", stop)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            problems.append(f"{name} {value!r}: must be a finite number > 0")
+    if step is not None and stop is not None and math.isfinite(step) and step > stop:
+        problems.append(f"--step {step!r}: must not exceed --stop {stop!r}")
+    if theta_d is not None and not (math.isfinite(theta_d) and theta_d != 0.0):
+        problems.append(f"--theta-d {theta_d!r}: must be finite and non-zero (the FSMC "
+                        "normalises the error by theta_d)")
+    try:
+        mode, url = parse_rerun_mode(rerun)
+    except ValueError as exc:
+        problems.append(str(exc))
+        mode, url = "off", None
+    if config is not None and (controller or states or plant_modes):
+        problems.append("--config describes the whole system: do not combine it with "
+                        "--controller, --states or --plant-modes")
+    overrides = []
+    for text in params:
+        try:
+            overrides.append(parse_parameter_override(text))
+        except ConfigError as exc:
+            problems.extend(exc.problems)
+    if problems:
+        _fail("; ".join(problems))
+    try:
+        if config is not None:
+            spec = load_system(config)
+            if step is not None:
+                spec.step = step
+            if stop is not None:
+                spec.stop = stop
+        else:
+            spec = preset(controller or "fsmc", states or "observer", int(plant_modes or 2),
+                          step if step is not None else 1e-3, stop if stop is not None else 5.0)
+        if spec.step > spec.stop:
+            raise ConfigError(f"step {spec.step!r}: must not exceed stop {spec.stop!r}")
+        if theta_d is not None:
+            controllers = [n for n, i in spec.instances.items() if i.fmu in ("csmc", "fsmc")]
+            if not controllers:
+                raise ConfigError("--theta-d: the system has no controller instance")
+            for name in controllers:
+                apply_parameter(spec, name, "theta_d", theta_d)
+        for inst, name, value in overrides:
+            apply_parameter(spec, inst, name, value)
+        fmus = sorted({i.fmu for i in spec.instances.values() if i.fmu in FMU_SPECS})
+        paths = {key: cached_fmu(key) for key in fmus}
+        outcome = run_job(spec, paths, out_dir, mode, url)
+    except ConfigError as exc:
+        _fail(str(exc))
+    summary = outcome.summary
+    if as_json:
+        click.echo(json.dumps(summary))
+    else:
+        _print_summary(summary, outcome.out_dir)
+    if outcome.result.error is not None:
+        click.echo(f"Error: {outcome.result.error}", err=True)
+        click.echo(f"partial results up to t = {summary['final_time']} s in {outcome.out_dir}",
+                   err=True)
+    elif outcome.result.interrupted:
+        click.echo(f"interrupted: partial results in {outcome.out_dir}", err=True)
+    sys.exit(outcome.exit_code)
+
+
+def _fmt(value, scale=1.0, unit="", digits=3) -> str:
+    return "n/a" if value is None else f"{value * scale:.{digits}f} {unit}".rstrip()
+
+
+def _print_summary(summary: dict, out_dir: Path) -> None:
+    rows = [
+        ("2 % settling time", _fmt(summary["settling_time"], unit="s")),
+        ("overshoot", _fmt(summary["overshoot"], unit="%", digits=2)),
+        ("max |tip deflection|", _fmt(summary["max_abs_tip_deflection"], 1e3, "mm")),
+        ("max |torque|", _fmt(summary["max_abs_torque"], unit="N m", digits=1)),
+    ]
+    errors = summary["max_abs_estimation_error"]
+    units = {"theta": "rad", "q1": "m", "theta_dot": "rad/s", "q1_dot": "m/s"}
+    if errors is None:
+        rows.append(("max estimation error (t > 0.1 s)", "n/a (no observer)"))
+    else:
+        for state, value in errors.items():
+            rows.append((f"max |{state} error| (t > 0.1 s)",
+                         "n/a" if value is None else f"{value:.3e} {units.get(state, '')}"))
+    rows.append(("wall time", _fmt(summary["wall_time"], unit="s", digits=2)))
+    width = max(len(r[0]) for r in rows)
+    for label, value in rows:
+        click.echo(f"{label:<{width}}  {value}")
+    click.echo(f"results in {out_dir}")
+
+
+@main.command("view")
+@click.argument("run", type=click.Path(path_type=Path))
+def view(run: Path) -> None:
+    """Open a saved run (its folder or its .rrd file) in the Rerun viewer."""
+    import shutil
+    import subprocess
+
+    path = run / "run.rrd" if run.is_dir() else run
+    if not path.is_file():
+        _fail(f"RUN {str(run)!r}: no run.rrd there (was the run made with --rerun off?)")
+    exe = shutil.which("rerun")
+    if exe is None:
+        _fail("the Rerun viewer ('rerun', from rerun-sdk) is not on PATH", 1)
+    subprocess.Popen([exe, str(path)])
+
+
 if __name__ == "__main__":
     sys.exit(main())
