@@ -176,8 +176,14 @@ def cosim_run(controller, states, plant_modes, step, stop, theta_d, params, conf
                 raise ConfigError("--theta-d: the system has no controller instance")
             for name in controllers:
                 apply_parameter(spec, name, "theta_d", theta_d)
+        unknown = []
         for inst, name, value in overrides:
-            apply_parameter(spec, inst, name, value)
+            try:
+                apply_parameter(spec, inst, name, value)
+            except ConfigError as exc:
+                unknown.extend(exc.problems)
+        if unknown:
+            raise ConfigError(unknown)
         fmus = sorted({i.fmu for i in spec.instances.values() if i.fmu in FMU_SPECS})
         paths = {key: cached_fmu(key) for key in fmus}
         outcome = run_job(spec, paths, out_dir, mode, url)

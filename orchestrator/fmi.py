@@ -31,9 +31,42 @@ from fmpy.model_description import ModelDescription
 
 from .errors import FmuCallError
 
-__all__ = ["FmuInstance"]
+__all__ = ["FmuInstance", "logging_callbacks"]
 
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+# fmpy's logger proxy (which formats the variadic message) keeps ONE Python
+# logger in a C global, whatever the instance: every instance must therefore
+# share one callback that lives as long as the process, and messages are routed
+# to their instance by ``componentEnvironment``.
+_SINKS: dict[int, list[tuple[int, str]]] = {}
+_NEXT_SINK = [1]
+
+
+def _dispatch(env, _instance, status, _category, message) -> None:
+    sink = _SINKS.get(env or 0)
+    if sink is not None:
+        sink.append((status, message.decode("utf-8", "replace") if message else ""))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
+
+
+def logging_callbacks(sink: list[tuple[int, str]]) -> fmi2CallbackFunctions:
+    """FMI callbacks whose logger appends ``(status, message)`` to ``sink``.
+
+    Keep the returned structure alive as long as the FMU instance.
+    """
+    key = _NEXT_SINK[0]
+    _NEXT_SINK[0] += 1
+    _SINKS[key] = sink
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _LOGGER
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    callbacks.componentEnvironment = key
+    addLoggerProxy(byref(callbacks))
+    return callbacks
 
 
 class FmuInstance:
@@ -60,14 +93,7 @@ class FmuInstance:
             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name,
         )
 
-        def log(_env, _instance, status, _category, message):
-            self.messages.append((status, message.decode("utf-8", "replace")))
-
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(log)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(callbacks))
+        callbacks = logging_callbacks(self.messages)
         self._callbacks = callbacks  # must outlive the instance
         self.call("fmi2Instantiate", lambda: self.slave.instantiate(callbacks=callbacks))
         self._live = True
@@ -113,7 +139,7 @@ class FmuInstance:
             if var.type == "Real":
                 value = float(value)
             elif var.type == "String":
-                value = str(value).encode("utf-8")
+                value = str(value)
             self.call(f"fmi2Set{var.type}({name})",
                       lambda s=setter, r=vr, v=value: s(r, [v]))
 

@@ -31,18 +31,24 @@ from .fmi import FmuInstance
 from .system import SystemSpec
 from .validation import check_system, evaluation_order
 
-__all__ = ["CoSimulation", "RunResult", "communication_points"]
+__all__ = ["CoSimulation", "RunResult", "communication_points", "step_length"]
+
 
 
 def communication_points(step: float, stop: float) -> np.ndarray:
-    """``t_k = k * step`` up to ``stop`` (a shorter last step lands on ``stop``)."""
+    """``t_k = k * step`` up to ``stop``; a shorter last step lands on ``stop``."""
     n = math.floor(stop / step + 1e-9)
     times = np.arange(n + 1) * step
-    if stop - times[-1] > 1e-9 * max(stop, 1.0):
+    if stop - times[-1] > 1e-9 * step:
         times = np.append(times, stop)
-    else:
-        times[-1] = min(times[-1], stop) if n else times[-1]
     return times
+
+
+def step_length(times: np.ndarray, k: int, step: float) -> float:
+    """The step from ``t_k``: exactly ``step`` (FMUs cache per step length),
+    except a shorter last step that lands on the stop time."""
+    h = float(times[k + 1] - times[k])
+    return step if abs(h - step) <= 1e-9 * step else h
 
 
 @dataclass
@@ -200,7 +206,7 @@ class CoSimulation:
                 done = k + 1
                 if k == n_points - 1:
                     break
-                h = float(times[k + 1]) - t
+                h = step_length(times, k, spec.step)
                 for inst in steppers:
                     inst.step(t, h)
                 if done - emitted >= chunk_steps:

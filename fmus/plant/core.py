@@ -48,9 +48,12 @@ class PlantCore:
 
     def step(self, tau: float, h: float) -> np.ndarray:
         """Advance by ``h`` with ``tau`` held; return the new state."""
-        new = self.stepper.step(self.state, tau, h)
+        with np.errstate(all="ignore"):  # a blow-up is reported below, not warned
+            new = self.stepper.step(self.state, tau, h)
         if not np.all(np.isfinite(new)):
-            raise FloatingPointError(f"the state became non-finite: {new}")
+            raise FloatingPointError(
+                f"the plant state diverged (tau = {tau!r} N m over {h!r} s): "
+                f"last finite state {self.full_state()}")
         self.state = new
         return new
 

@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 from contextlib import contextmanager
-from ctypes import byref
 from pathlib import Path
 
-from fmpy import calloc, extract, free, read_model_description
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
-from fmpy.logging import addLoggerProxy
+from flexlink.orchestrator.fmi import logging_callbacks
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
 
 
 class Instance:
@@ -30,14 +23,7 @@ class Instance:
             guid=self.md.guid, unzipDirectory=self.unzipdir,
             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name,
         )
-        def log(_env, _name, status, _category, message):
-            self.messages.append((status, message.decode("utf-8")))
-
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(log)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(callbacks))
+        callbacks = logging_callbacks(self.messages)
         self._callbacks = callbacks  # ctypes objects must outlive the instance
         self.slave.instantiate(loggingOn=False, callbacks=callbacks)
 
