@@ -49,11 +49,13 @@ __all__ = [
 TERMS = ("NLarge", "NSmall", "Zero", "PSmall", "PLarge")
 
 #: Default eta-FIS input centres on the normalised error e_n = (theta_d - theta)/theta_d.
-ETA_INPUT_CENTRES = (-1.0, -0.5, 0.0, 0.5, 1.0)
-#: Default eta-FIS output "small" (triangle a, b, c; centroid 1.2).
-ETA_SMALL = (0.0, 0.0, 3.6)
-#: Default eta-FIS output "large" (triangle a, b, c; centroid 42).
-ETA_LARGE = (36.0, 45.0, 45.0)
+#: Fitted (Nelder-Mead on the one-mode closed loop, true states, F3 = 7.5) to the
+#: paper's FSMC figures: 4.08 mm, 87.4 N m, settling with the CSMC (2.7 s).
+ETA_INPUT_CENTRES = (-0.98, -0.78, 0.018, 0.845, 0.997)
+#: Default eta-FIS output "small" (right triangle a, b, c; centroid 1.2).
+ETA_SMALL = (0.27, 0.27, 3.06)
+#: Default eta-FIS output "large" (right triangle a, b, c; centroid 42).
+ETA_LARGE = (40.59, 42.705, 42.705)
 #: Default alpha-FIS input centres on s_n = (s0 - s)/s0.
 ALPHA_INPUT_CENTRES = (-1.0, -0.5, 0.0, 0.5, 1.0)
 #: Default alpha-FIS output "zero" (symmetric triangle, centroid 0).

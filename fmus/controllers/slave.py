@@ -3,7 +3,8 @@
 Both are sampled-data controllers: the communication step is the sampling
 period. The torque at a communication point ``t_k`` is a direct function of the
 four state inputs at ``t_k`` (direct feedthrough, declared in the model
-description), so the outputs are recomputed whenever an input is set; the
+description), so the outputs are recomputed when they are read after an input
+was set (at most one evaluation per sample, reused by ``fmi2DoStep``); the
 internal states (the boundary-layer thickness Phi and the V2 weight w) advance
 only in ``fmi2DoStep``, with the inputs of ``t_k`` held.
 """
@@ -12,6 +13,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+
+from pythonfmu.enums import Fmi2Status
 
 from ..skeleton import FmuError, TableSlave, Variable, guarded
 from .fuzzy import (
@@ -104,6 +107,9 @@ class _ControllerSlave(TableSlave):
     """Shared slave logic: outputs follow the inputs, states advance in do_step."""
 
     OUTPUTS: tuple[str, ...] = ("tau", "s", "phi")
+    _dirty = True
+    _out = None
+    _out_time = math.nan
 
     def _smc_parameters(self) -> SmcParameters:
         return SmcParameters(
@@ -143,19 +149,38 @@ class _ControllerSlave(TableSlave):
         except FmuError:
             return
         self._write(self.core.evaluate(self.time, x))
+        self._dirty = True
 
     @guarded
     def set_real(self, vrs: Iterable[int], values: Iterable[float]) -> None:
         self._set(vrs, values, float)
         if self.initialised:
-            # Direct feedthrough: the outputs at t_k follow the inputs at t_k.
-            self._write(self.core.evaluate(self.time, self._state()))
+            self._state()  # a non-finite input is an error here, never a NaN torque
+            self._dirty = True
+
+    def get_real(self, vrs: Iterable[int]) -> list[float]:
+        if self.initialised and self._dirty and not self.failed:
+            # Direct feedthrough: the outputs at t_k follow the inputs set at t_k.
+            try:
+                self._refresh()
+            except Exception as exc:  # noqa: BLE001 - the FMI boundary must catch all
+                self.failed = True
+                self.log(f"{self.instance_name} at t = {self.time:.9g} s: {exc}",
+                         Fmi2Status.error)
+        return super().get_real(vrs)
+
+    def _refresh(self) -> None:
+        self._out = self.core.evaluate(self.time, self._state())
+        self._out_time = self.time
+        self._dirty = False
+        self._write(self._out)
 
     def step(self, current_time: float, step_size: float) -> None:
         x = self._state()
-        self.core.advance(current_time, step_size, x)
-        # Outputs at t_k + h with the inputs still those of t_k (until the master sets new ones).
-        self._write(self.core.evaluate(current_time + step_size, x))
+        cached = self._out if (not self._dirty and self._out_time == current_time) else None
+        self.core.advance(current_time, step_size, x, cached)
+        # Outputs at t_k + h (new Phi, w) are recomputed when next read.
+        self._dirty = True
 
 
 class FlexlinkCsmc(_ControllerSlave):

@@ -291,14 +291,18 @@ class SlidingModeCore:
             raise FloatingPointError(f"the torque became non-finite ({tau!r}) at state {x!r}")
         return ControlOutput(tau, s, phi, eta, alpha, self.w, kbar, k, phi_dot, w_dot, v2_on)
 
-    def advance(self, t: float, h: float, x) -> ControlOutput:
+    def advance(self, t: float, h: float, x, out: ControlOutput | None = None) -> ControlOutput:
         """Evaluate at ``t`` and move Phi and w to ``t + h`` (zero-order hold).
 
-        Returns the outputs at ``t`` (before the update).
+        ``out``, if given, must be :meth:`evaluate` at ``(t, x)`` with the current
+        states (a caller that already has it saves an evaluation). Returns the
+        outputs at ``t`` (before the update).
         """
         if self.s0 is None:
             self.s0 = x[2] + self.params.lam * (x[0] - self.params.theta_d)
-        out = self.evaluate(t, x)
+            out = None  # s_n changes once s0 is latched
+        if out is None:
+            out = self.evaluate(t, x)
         self.phi = advance_boundary_layer(self.phi, out.k, self.params.lam, h)
         self.w = self.w + h * out.w_dot
         return out

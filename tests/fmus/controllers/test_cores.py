@@ -232,6 +232,6 @@ def test_fuzzy_rejects_bad_breakpoints():
     with pytest.raises(ValueError, match="strictly increasing"):
         default_eta_fis((-1, 0, 0, 0.5, 1))
     with pytest.raises(ValueError, match="overlap"):
-        default_eta_fis(small=(0, 0, 40))
+        default_eta_fis(small=(0, 0, 41))
     with pytest.raises(ValueError, match="a <= b <= c"):
         default_eta_fis(large=(45, 40, 50))
