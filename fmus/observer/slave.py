@@ -160,9 +160,10 @@ class FlexlinkObserver(TableSlave):
 
     @guarded
     def set_real(self, vrs, values):
-        vrs, values = list(vrs), list(values)
-        if super().set_real(vrs, values) is False:
-            return False
+        # One guard only (this one): ``_set`` validates and assigns, then a new theta
+        # is corrected at once so the outputs at t_k reflect theta_k.
+        vrs = list(vrs)
+        self._set(vrs, values, float)
         if self.initialised and self._theta_vr in vrs:
             if self.failed:
                 raise FmuError("the instance failed earlier; reset or free it")
@@ -173,13 +174,17 @@ class FlexlinkObserver(TableSlave):
         theta = self.theta
         if not math.isfinite(theta):
             raise FmuError(f"input theta = {theta!r} at t = {t:.9g} s: must be finite")
-        estimate = self.core.correct(theta)
-        for name, value, bound in zip(ESTIMATE_NAMES, estimate, DIVERGENCE_BOUND, strict=True):
-            if not abs(value) <= bound:  # also catches NaN
-                raise FmuError(
-                    f"estimate {name} = {float(value):.6g} at t = {t:.9g} s left the "
-                    f"divergence bound {bound:g}: the observer diverged"
-                )
-        for name, value in zip(ESTIMATE_NAMES, estimate, strict=True):
-            setattr(self, name, float(value))
+        # Plain floats (tolist) and one unrolled test: the hot path of every sample.
+        th, q1, thd, q1d = self.core.correct(theta).tolist()
+        b_th, b_q1, b_thd, b_q1d = DIVERGENCE_BOUND
+        if not (abs(th) <= b_th and abs(q1) <= b_q1 and abs(thd) <= b_thd
+                and abs(q1d) <= b_q1d):  # also catches NaN
+            for name, value, bound in zip(ESTIMATE_NAMES, (th, q1, thd, q1d), DIVERGENCE_BOUND,
+                                          strict=True):
+                if not abs(value) <= bound:
+                    raise FmuError(
+                        f"estimate {name} = {value:.6g} at t = {t:.9g} s left the "
+                        f"divergence bound {bound:g}: the observer diverged"
+                    )
+        self.theta_hat, self.q1_hat, self.theta_dot_hat, self.q1_dot_hat = th, q1, thd, q1d
         self.innovation = float(self.core.innovation)
