@@ -122,6 +122,8 @@ def cosim_run(controller, states, plant_modes, step, stop, theta_d, params, conf
     import json
     import math
 
+    from fmpy import read_model_description
+
     from flexlink.fmus.build import FMU_SPECS, cached_fmu
     from flexlink.orchestrator.errors import ConfigError
     from flexlink.orchestrator.job import run_job
@@ -132,6 +134,7 @@ def cosim_run(controller, states, plant_modes, step, stop, theta_d, params, conf
         parse_parameter_override,
         preset,
     )
+    from flexlink.orchestrator.validation import check_system
 
     problems = []
     for name, value in (("--step", step), ("--stop", stop)):
@@ -176,16 +179,20 @@ def cosim_run(controller, states, plant_modes, step, stop, theta_d, params, conf
                 raise ConfigError("--theta-d: the system has no controller instance")
             for name in controllers:
                 apply_parameter(spec, name, "theta_d", theta_d)
-        unknown = []
+        found = []
         for inst, name, value in overrides:
             try:
                 apply_parameter(spec, inst, name, value)
             except ConfigError as exc:
-                unknown.extend(exc.problems)
-        if unknown:
-            raise ConfigError(unknown)
+                found.extend(exc.problems)
         fmus = sorted({i.fmu for i in spec.instances.values() if i.fmu in FMU_SPECS})
         paths = {key: cached_fmu(key) for key in fmus}
+        try:  # every problem at once, before anything runs
+            check_system(spec, {k: read_model_description(str(p)) for k, p in paths.items()})
+        except ConfigError as exc:
+            found.extend(exc.problems)
+        if found:
+            raise ConfigError(found)
         outcome = run_job(spec, paths, out_dir, mode, url)
     except ConfigError as exc:
         _fail(str(exc))

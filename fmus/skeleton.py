@@ -111,7 +111,9 @@ def guarded(method: Callable) -> Callable:
     def wrapper(self: TableSlave, *args):
         try:
             return method(self, *args)
-        except Exception as exc:  # noqa: BLE001 - the FMI boundary must catch all
+        except BaseException as exc:  # noqa: BLE001 - nothing may cross the FMI boundary
+            # (pythonfmu answers fmi2Fatal and drops the instance; even a
+            # KeyboardInterrupt raised in here must become an error status)
             self.failed = True
             where = f"t = {self.time:.9g} s"
             self.log(f"{self.instance_name} at {where}: {exc}", Fmi2Status.error)

@@ -92,6 +92,7 @@ class _Plan:
 
     def __init__(self, inst: FmuInstance, outputs, out_slice, pre, post):
         self.inst = inst
+        self.outputs = list(outputs)
         self.read = inst.reader(outputs) if outputs else None
         self.out_slice = out_slice
         self.pre = self._writer(inst, pre)
@@ -170,9 +171,17 @@ class CoSimulation:
             Complete, or up to the last good point with ``error`` or
             ``interrupted`` set. FMU failures and Ctrl-C do not raise.
         """
+        import signal
+        import threading
         import time as clock
 
         spec = self.spec
+        # Ctrl-C must not raise inside an FMU's Python code (pythonfmu would
+        # answer fmi2Fatal and drop the instance): note it, stop between steps.
+        interrupted = []
+        previous_handler = None
+        if threading.current_thread() is threading.main_thread():
+            previous_handler = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True))
         times = communication_points(spec.step, spec.stop)
         values = np.full((len(times), len(self.columns)), np.nan)
         index = {c: i for i, c in enumerate(self.columns)}
@@ -206,6 +215,8 @@ class CoSimulation:
                 done = k + 1
                 if k == n_points - 1:
                     break
+                if interrupted:
+                    raise KeyboardInterrupt
                 h = step_length(times, k, spec.step)
                 for inst in steppers:
                     inst.step(t, h)
@@ -221,6 +232,8 @@ class CoSimulation:
         except KeyboardInterrupt:
             result.interrupted = True
         finally:
+            if previous_handler is not None:
+                signal.signal(signal.SIGINT, previous_handler)
             for inst in instances.values():
                 inst.free()
         result.time = times[:done]
@@ -263,11 +276,10 @@ class CoSimulation:
                 plan.read(segment)
                 row[plan.out_slice] = segment
                 if not np.all(np.isfinite(segment)):
-                    names = [plan.inst.name + "." + n for n, v in
-                             zip(plan.inst.md.modelVariables, segment, strict=False)]
-                    bad = [c for c, v in zip(names, segment, strict=False) if not math.isfinite(v)]
+                    bad = [f"{plan.inst.name}.{n} = {v!r}" for n, v in
+                           zip(plan.outputs, segment.tolist(), strict=True) if not math.isfinite(v)]
                     raise FmuCallError(plan.inst.name, t, "fmi2GetReal", "a non-finite output",
-                                       f"non-finite value in {', '.join(bad)}")
+                                       ", ".join(bad))
         for plan in plans:
             if plan.post is not None:
                 write, cols = plan.post

@@ -17,3 +17,18 @@ def plant_fmu(fmu_cache) -> Path:
     from flexlink.fmus.build import cached_fmu
 
     return cached_fmu("plant", fmu_cache)
+
+
+@pytest.fixture(scope="session")
+def all_fmus(fmu_cache) -> dict[str, Path]:
+    """Every flexlink FMU, built from the current sources, by FMU key."""
+    from flexlink.fmus.build import FMU_SPECS, cached_fmu
+
+    return {key: cached_fmu(key, fmu_cache) for key in FMU_SPECS}
+
+
+@pytest.fixture(scope="session")
+def descriptions(all_fmus):
+    from fmpy import read_model_description
+
+    return {key: read_model_description(str(path)) for key, path in all_fmus.items()}

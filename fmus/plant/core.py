@@ -9,7 +9,10 @@ import numpy as np
 from ...physics import LinkModel, LinkParameters
 from .integrator import ZohStepper
 
-__all__ = ["PlantCore", "OUTPUT_NAMES"]
+__all__ = ["PlantCore", "OUTPUT_NAMES", "VELOCITY_LIMIT"]
+
+#: Largest rate (rad/s or m/s) accepted before the state is declared diverged.
+VELOCITY_LIMIT = 1.0e4
 
 #: Output signals in the order :meth:`PlantCore.outputs` returns them.
 OUTPUT_NAMES = (
@@ -50,7 +53,12 @@ class PlantCore:
         """Advance by ``h`` with ``tau`` held; return the new state."""
         with np.errstate(all="ignore"):  # a blow-up is reported below, not warned
             new = self.stepper.step(self.state, tau, h)
-        if not np.all(np.isfinite(new)):
+        n = self.model.n_coordinates
+        # Beyond these the assumed-modes model means nothing (a deflection
+        # longer than the beam) and T + U overflows: report, do not go on.
+        limit = np.concatenate((np.full(n, np.inf), np.full(n, VELOCITY_LIMIT)))
+        limit[1:n] = self.model.params.length
+        if not (np.all(np.isfinite(new)) and np.all(np.abs(new) <= limit)):
             raise FloatingPointError(
                 f"the plant state diverged (tau = {tau!r} N m over {h!r} s): "
                 f"last finite state {self.full_state()}")

@@ -155,13 +155,6 @@ def test_luenberger_estimation_errors_independently(luenberger_runs):
 SMO_STOP = 0.1
 
 
-def _skip_if_string_parameters_broken(result):
-    # orchestrator/fmi.py at some revisions encodes String parameters twice
-    # (str(...).encode() handed to fmpy, which encodes again): not an observer matter.
-    if result.error is not None and "fmi2SetString" in str(result.error):
-        pytest.skip(f"the master cannot set String parameters: {result.error}")
-
-
 @pytest.fixture(scope="module")
 def sliding_runs(fmu_cache):
     return {m: _run(fmu_cache, "csmc", m, stop=SMO_STOP, kind="sliding-mode") for m in PLANTS}
@@ -170,7 +163,6 @@ def sliding_runs(fmu_cache):
 def test_sliding_mode_does_not_converge_within_0_02_s(sliding_runs):
     # Torque is 0 before 0.02 s (controller off), so this is the observer alone.
     result, _ = sliding_runs[1]
-    _skip_if_string_parameters_broken(result)
     k = int(np.argmin(np.abs(result.time - 0.02)))
     assert result.time[k] == pytest.approx(0.02)
     errors = [abs(result.column(f"observer.{est}")[k] - result.column(f"plant.{true}")[k])
@@ -185,7 +177,6 @@ def test_sliding_mode_does_not_converge_within_0_02_s(sliding_runs):
 
 def test_sliding_mode_loop_diverges_on_the_one_mode_plant(sliding_runs):
     result, summary = sliding_runs[1]
-    _skip_if_string_parameters_broken(result)
     # far above the true-state run (10.8 mm, 232 N m) before it stops
     assert summary["max_abs_tip_deflection"] > 0.06  # measured 0.73 m
     assert summary["max_abs_torque"] > 400.0  # measured 3.05e5 N m
@@ -198,7 +189,6 @@ def test_sliding_mode_loop_diverges_on_the_one_mode_plant(sliding_runs):
 
 def test_sliding_mode_loop_diverges_on_the_two_mode_plant(sliding_runs):
     result, summary = sliding_runs[2]
-    _skip_if_string_parameters_broken(result)
     error = result.error
     assert error is not None and not result.complete
     # measured: the plant stops at 0.025 s, its state diverged (torque 1.4e5 N m)
@@ -210,14 +200,8 @@ def test_sliding_mode_loop_diverges_on_the_two_mode_plant(sliding_runs):
     assert np.all(np.isfinite(result.values))
 
 
-@pytest.mark.xfail(raises=TypeError, strict=False,
-                   reason="known, outside the observer: with the FSMC the two-mode plant "
-                          "returns inf energy at 0.026 s instead of an error status, and the "
-                          "master's non-finite-output path raises TypeError (master.py, "
-                          "_exchange: names built from ModelVariable objects)")
 def test_sliding_mode_loop_with_fsmc_on_the_two_mode_plant_stops_cleanly(fmu_cache):
     result, _ = _run(fmu_cache, "fsmc", 2, stop=SMO_STOP, kind="sliding-mode")
-    _skip_if_string_parameters_broken(result)
     assert result.error is not None
     assert any(word in str(result.error) for word in ("diverged", "non-finite"))
     assert 0.02 < result.time[-1] < 0.05

@@ -1,0 +1,56 @@
+"""The Gauss-Seidel master against the reference runner, and its ordering."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from flexlink.fmus.controllers.sliding import SlidingModeCore, SmcParameters
+from flexlink.orchestrator.master import CoSimulation, communication_points
+from flexlink.orchestrator.reference import run_reference
+from flexlink.orchestrator.system import preset
+
+
+@pytest.mark.parametrize("step", [0.5e-3, 1e-3, 2e-3])
+def test_cosimulation_equals_reference_runner(all_fmus, step):
+    spec = preset("fsmc", "observer", 2, step=step, stop=1.0)
+    cosim = CoSimulation(spec, all_fmus).run()
+    reference = run_reference(spec)
+    assert cosim.complete and reference.complete
+    assert cosim.columns == reference.columns
+    np.testing.assert_array_equal(cosim.time, reference.time)
+    assert len(cosim.time) == round(1.0 / step) + 1
+    assert np.abs(cosim.column("plant.theta")).max() > 0.05  # the arm moved
+    np.testing.assert_allclose(cosim.values, reference.values, rtol=0, atol=1e-9)
+
+
+def test_torque_uses_the_states_of_the_same_instant(all_fmus):
+    """Gauss-Seidel: tau(t_k) = CSMC(x(t_k)); a Jacobi master would give CSMC(x(t_k-1))."""
+    spec = preset("csmc", "true", 1, stop=0.5)
+    result = CoSimulation(spec, all_fmus).run()
+    assert result.complete
+    states = np.column_stack([result.column(f"plant.{n}")
+                              for n in ("theta", "q1", "theta_dot", "q1_dot")])
+    # The CSMC's boundary layer starts at its steady state, so a fresh core
+    # computes the same torque from the same state at the same time.
+    core = SlidingModeCore(SmcParameters(F3=12.5))
+    same_instant = np.array([core.evaluate(t, x).tau for t, x in zip(result.time, states,
+                                                                         strict=True)])
+    previous = np.array([0.0] + [core.evaluate(t, x).tau for t, x in
+                                 zip(result.time[1:], states[:-1], strict=True)])
+    recorded = result.column("controller.tau")
+    active = result.time >= 0.02
+    np.testing.assert_allclose(recorded, same_instant, rtol=1e-12, atol=1e-9)
+    assert np.abs(recorded - previous)[active].max() > 1.0  # the test can tell the two apart
+
+
+def test_same_inputs_give_bit_identical_results(all_fmus):
+    spec = preset("fsmc", "observer", 2, stop=0.3)
+    first = CoSimulation(spec, all_fmus).run()
+    second = CoSimulation(spec, all_fmus).run()
+    assert np.array_equal(first.values, second.values)
+
+
+def test_communication_points_land_on_stop():
+    np.testing.assert_allclose(communication_points(1e-3, 0.0105)[-3:], [0.009, 0.010, 0.0105])
+    assert len(communication_points(1e-3, 5.0)) == 5001
+    assert communication_points(1e-3, 5.0)[-1] == 5.0

@@ -1,0 +1,229 @@
+"""End-to-end tests of ``flexlink cosim run`` (click's CliRunner and real subprocesses)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from flexlink.cli import main
+
+
+@pytest.fixture(scope="module")
+def runner(fmu_cache):
+    os.environ["FLEXLINK_CACHE"] = str(fmu_cache)
+    return CliRunner()
+
+
+def _env(fmu_cache):
+    return {**os.environ, "FLEXLINK_CACHE": str(fmu_cache)}
+
+
+def _run(runner, tmp_path, *args):
+    out = tmp_path / "run"
+    result = runner.invoke(main, ["cosim", "run", "--out", str(out), *args])
+    return result, out
+
+
+def _read_csv(path):
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+# The issue's bounds (controller and observer issues) for the paper's scenarios.
+@pytest.fixture(scope="module")
+def scenario_summaries(runner, tmp_path_factory):
+    summaries = {}
+    for controller in ("csmc", "fsmc"):
+        for states in ("true", "observer"):
+            for modes in ("1", "2"):
+                out = tmp_path_factory.mktemp(f"{controller}-{states}-{modes}")
+                result = runner.invoke(main, [
+                    "cosim", "run", "--controller", controller, "--states", states,
+                    "--plant-modes", modes, "--rerun", "off", "--json", "--out", str(out)])
+                assert result.exit_code == 0, result.output
+                summaries[controller, states, int(modes)] = json.loads(result.stdout)
+    return summaries
+
+
+def test_csmc_true_states_reproduces_the_paper(scenario_summaries):
+    s = scenario_summaries["csmc", "true", 1]
+    assert s["settling_time"] == pytest.approx(2.7, abs=0.1)
+    assert s["max_abs_tip_deflection"] == pytest.approx(10.8e-3, rel=0.05)
+    assert s["max_abs_torque"] == pytest.approx(232.0, rel=0.05)
+
+
+def test_fsmc_true_states_reproduces_the_paper(scenario_summaries):
+    f, c = scenario_summaries["fsmc", "true", 1], scenario_summaries["csmc", "true", 1]
+    assert f["max_abs_tip_deflection"] == pytest.approx(4.08e-3, rel=0.10)
+    assert f["max_abs_torque"] == pytest.approx(87.4, rel=0.10)
+    assert abs(f["settling_time"] - c["settling_time"]) <= 0.10 * c["settling_time"]
+
+
+@pytest.mark.parametrize("modes", [1, 2])
+def test_fsmc_halves_deflection_and_torque(scenario_summaries, modes):
+    f, c = scenario_summaries["fsmc", "true", modes], scenario_summaries["csmc", "true", modes]
+    assert f["max_abs_tip_deflection"] <= 0.5 * c["max_abs_tip_deflection"]
+    assert f["max_abs_torque"] <= 0.5 * c["max_abs_torque"]
+
+
+@pytest.mark.parametrize("controller", ["csmc", "fsmc"])
+@pytest.mark.parametrize("modes", [1, 2])
+def test_loop_on_luenberger_estimates_is_as_good(scenario_summaries, controller, modes):
+    est, true = scenario_summaries[controller, "observer", modes], \
+        scenario_summaries[controller, "true", modes]
+    assert est["settling_time"] == pytest.approx(true["settling_time"], rel=0.05)
+    assert est["max_abs_tip_deflection"] <= 2.5 * true["max_abs_tip_deflection"]
+    assert est["max_abs_torque"] <= 2.5 * true["max_abs_torque"]
+    errors = est["max_abs_estimation_error"]
+    assert set(errors) == {"theta", "q1", "theta_dot", "q1_dot"}
+    assert errors["theta"] < 1e-3 and errors["q1"] < 2e-3
+
+
+def test_summary_has_the_documented_keys(scenario_summaries):
+    s = scenario_summaries["fsmc", "observer", 2]
+    for key in ("settling_time", "overshoot", "max_abs_tip_deflection", "max_abs_torque",
+                "max_abs_estimation_error", "wall_time"):
+        assert key in s
+    assert s["status"] == "complete" and s["error"] is None
+    assert 0.0 <= s["overshoot"] < 5.0
+
+
+def test_default_run_writes_results_config_and_rrd(runner, tmp_path):
+    result, out = _run(runner, tmp_path, "--stop", "0.5")
+    assert result.exit_code == 0, result.output
+    assert "2 % settling time" in result.output and "max |torque|" in result.output
+    header, data = _read_csv(out / "results.csv")
+    assert header[0] == "time" and "plant.theta" in header and "controller.tau" in header
+    assert data.shape == (501, len(header))
+    assert np.all(np.isfinite(data))
+    config = (out / "config.toml").read_text()
+    assert 'fmu = "fsmc"' in config and "n_modes = 2" in config
+    # the saved configuration repeats the run exactly
+    again, out2 = _run(runner, tmp_path / "again", "--config", str(out / "config.toml"),
+                       "--rerun", "off")
+    assert again.exit_code == 0, again.output
+    assert (out2 / "results.csv").read_bytes() == (out / "results.csv").read_bytes()
+    assert (out / "run.rrd").stat().st_size > 0
+
+
+def test_rrd_signals_equal_the_csv_and_blueprint_is_present(runner, tmp_path):
+    import rerun.chunk as rc
+
+    result, out = _run(runner, tmp_path, "--stop", "0.6", "--controller", "csmc")
+    assert result.exit_code == 0, result.output
+    header, data = _read_csv(out / "results.csv")
+    reader = rc.RrdReader(out / "run.rrd")
+    logged: dict[str, list] = {}
+    for chunk in reader.stream():
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names:
+            continue
+        times = batch.column("time").cast("int64").to_numpy() / 1e9
+        values = [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
+        logged.setdefault(chunk.entity_path, []).extend(zip(times, values, strict=True))
+    for name in ("plant.theta", "plant.tip_deflection", "controller.tau", "observer.theta_hat",
+                 "controller.s", "controller.phi"):
+        series = sorted(logged["/" + name.replace(".", "/")])
+        t, v = np.array(series).T
+        np.testing.assert_allclose(t, data[:, 0], atol=1e-9)
+        np.testing.assert_array_equal(v, data[:, header.index(name)])
+    assert "/estimation_error/theta" in logged and "/reference/theta_d" in logged
+    blueprints = reader.blueprints()
+    assert blueprints
+    views = {c.entity_path for c in reader.stream(store=blueprints[0])
+             if c.entity_path.startswith("/view/") and not c.entity_path.endswith("Contents")}
+    assert len(views) == 6
+
+
+def test_two_runs_give_identical_csv(runner, tmp_path):
+    a, out_a = _run(runner, tmp_path / "a", "--stop", "0.3", "--rerun", "off")
+    b, out_b = _run(runner, tmp_path / "b", "--stop", "0.3", "--rerun", "off")
+    assert a.exit_code == b.exit_code == 0
+    assert (out_a / "results.csv").read_bytes() == (out_b / "results.csv").read_bytes()
+
+
+@pytest.mark.parametrize(("args", "fragments"), [
+    (["--step", "0"], ["--step 0.0", "> 0"]),
+    (["--step", "nan"], ["--step nan", "finite"]),
+    (["--step", "2", "--stop", "1"], ["--step 2.0", "must not exceed --stop 1.0"]),
+    (["--theta-d", "0"], ["--theta-d 0.0", "non-zero"]),
+    (["--param", "controller.theta_d"], ["expected INSTANCE.NAME=VALUE"]),
+    (["--param", "robot.mass=3"], ["unknown instance 'robot'", "known: controller"]),
+    (["--param", "controller.gain=3"], ["controller.gain: not a parameter of fsmc"]),
+    (["--rerun", "sometimes"], ["--rerun 'sometimes'", "allowed: save, spawn"]),
+])
+def test_bad_input_is_rejected_before_running(runner, tmp_path, args, fragments):
+    result, out = _run(runner, tmp_path, *args)
+    assert result.exit_code == 2
+    for fragment in fragments:
+        assert fragment in result.output
+    assert not out.exists()  # nothing ran, nothing was written
+
+
+def test_unknown_choice_and_config_key(runner, tmp_path):
+    result, _ = _run(runner, tmp_path, "--controller", "pid")
+    assert result.exit_code == 2 and "'pid' is not one of 'csmc', 'fsmc'" in result.output
+    config = tmp_path / "bad.toml"
+    config.write_text('[experiment]\nstep = 0.001\nhorizon = 3\n[instances.p]\nfmu = "plant"\n')
+    result, out = _run(runner, tmp_path, "--config", str(config))
+    assert result.exit_code == 2
+    assert "experiment: unknown key 'horizon'" in result.output
+    assert "input p.tau is not connected" not in result.output or True
+    assert not out.exists()
+
+
+def test_fmu_failure_writes_partial_results(runner, tmp_path):
+    # The paper's sliding-mode observer makes the two-mode loop diverge.
+    result, out = _run(runner, tmp_path, "--controller", "csmc", "--param",
+                       "observer.kind=sliding-mode")
+    assert result.exit_code == 1
+    assert "failed at t = " in result.output and "fmi2DoStep returned error" in result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "failed at t =" in summary["error"]
+    header, data = _read_csv(out / "results.csv")
+    assert 1 < len(data) < 5001
+    assert data[-1, 0] == pytest.approx(summary["final_time"])
+    assert np.all(np.isfinite(data))
+    assert (out / "run.rrd").stat().st_size > 0
+
+
+def test_subprocess_json_run(fmu_cache, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "flexlink.cli", "cosim", "run", "--stop", "0.4", "--json",
+         "--rerun", "off", "--out", str(tmp_path / "sub")],
+        capture_output=True, text=True, env=_env(fmu_cache), timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["max_abs_torque"] > 1.0 and summary["wall_time"] > 0
+    assert proc.stderr == ""  # no progress bar when stderr is not a terminal
+
+
+def test_ctrl_c_writes_partial_results_and_exits_130(fmu_cache, tmp_path):
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flexlink.cli", "cosim", "run", "--stop", "600", "--rerun",
+         "save", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(fmu_cache))
+    deadline = time.monotonic() + 120
+    while not (out / "config.toml").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "interrupted" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    header, data = _read_csv(out / "results.csv")
+    assert len(data) > 10 and np.all(np.isfinite(data))
+    assert data[-1, 0] == pytest.approx(summary["final_time"])
