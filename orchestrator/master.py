@@ -149,7 +149,7 @@ class CoSimulation:
     def run(
         self,
         on_chunk: Callable[[np.ndarray, np.ndarray], None] | None = None,
-        chunk_steps: int = 250,
+        chunk_steps: int = 500,
         on_progress: Callable[[int, int], None] | None = None,
     ) -> RunResult:
         """Run the experiment.

@@ -10,20 +10,47 @@ panels like the paper's figures.
 
 from __future__ import annotations
 
-import warnings
+import socket
+import sys
+from collections.abc import Callable
 from pathlib import Path
+from urllib.parse import urlparse
 
 import numpy as np
 
 from .metrics import ESTIMATED_STATES
 
-__all__ = ["RerunSink", "BEAM_EXAGGERATION", "BEAM_FRAME_INTERVAL", "parse_rerun_mode"]
+__all__ = [
+    "RerunSink", "BEAM_EXAGGERATION", "BEAM_FRAME_INTERVAL", "DEFAULT_URL", "parse_rerun_mode",
+    "viewer_reachable",
+]
 
 #: Factor applied to the elastic deflection in the beam picture.
 BEAM_EXAGGERATION = 20.0
 #: Simulated time between two beam pictures [s].
 BEAM_FRAME_INTERVAL = 0.01
 _BEAM_POINTS = 41
+#: Where ``--rerun connect`` sends without a URL (the viewer's default).
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def _warn_stderr(message: str) -> None:
+    print(f"Warning: {message}", file=sys.stderr)
+
+
+def viewer_reachable(url: str, timeout: float = 0.5) -> bool:
+    """Whether something accepts TCP connections at the URL's host and port.
+
+    rerun's gRPC sink does not fail when nobody listens: it retries and costs
+    about 5 s at connect and 5 s at exit, so the master asks first.
+    """
+    parsed = urlparse(url.replace("rerun+", "", 1))
+    host, port = parsed.hostname or "127.0.0.1", parsed.port or 9876
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
 
 
 def parse_rerun_mode(text: str) -> tuple[str, str | None]:
@@ -57,7 +84,8 @@ class RerunSink:
     """
 
     def __init__(self, columns, mode, out_dir: Path, roles, theta_d: float, plant_modes: int,
-                 url: str | None = None, recording_id: str = "flexlink") -> None:
+                 url: str | None = None, recording_id: str = "flexlink",
+                 warn: Callable[[str], None] = _warn_stderr) -> None:
         import rerun as rr
 
         self.rr = rr
@@ -75,18 +103,25 @@ class RerunSink:
             try:
                 self.rec.spawn(default_blueprint=blueprint)
             except Exception as exc:  # noqa: BLE001 - no viewer: warn and go on
-                warnings.warn(f"could not start the Rerun viewer ({exc}); the run goes on "
-                              "without live signals", stacklevel=2)
+                reason = str(exc).strip().splitlines()[0] if str(exc).strip() else repr(exc)
+                warn(f"could not start the Rerun viewer ({reason}); the run goes on without "
+                     "live signals")
                 self.mode = "off"
         elif mode == "connect":
-            try:
-                self.rec.connect_grpc(url, default_blueprint=blueprint)
-            except Exception as exc:  # noqa: BLE001
-                warnings.warn(f"could not reach the Rerun viewer at {url or 'the default URL'} "
-                              f"({exc}); the run goes on without live signals", stacklevel=2)
+            target = url or DEFAULT_URL
+            if viewer_reachable(target):
+                self.rec.connect_grpc(target, default_blueprint=blueprint)
+            else:
+                warn(f"no Rerun viewer listening at {target}; the run goes on without live "
+                     "signals")
                 self.mode = "off"
         self._index = {c: i for i, c in enumerate(self.columns)}
         self._next_frame = 0.0
+        if self.mode != "off":
+            rr.log("/beam/link", rr.LineStrips2D.from_fields(radii=0.02), static=True,
+                   recording=self.rec)
+            rr.log("/beam/payload", rr.Points2D.from_fields(radii=0.06), static=True,
+                   recording=self.rec)
         self._beam = None
         plant = roles.get("plant")
         if plant is not None:
@@ -146,20 +181,25 @@ class RerunSink:
         x, shapes, modes = self._beam
         plant = self.roles["plant"]
         col = self._index
+        frames = []
         for k, t in enumerate(times):
-            if t + 1e-12 < self._next_frame:
-                continue
-            self._next_frame = t + BEAM_FRAME_INTERVAL
-            theta = values[k, col[f"{plant}.theta"]]
-            q = [values[k, col[f"{plant}.q1"]]]
-            if modes == 2:
-                q.append(values[k, col[f"{plant}.q2"]])
-            w = BEAM_EXAGGERATION * (np.asarray(q) @ shapes)
-            c, s = np.cos(theta), np.sin(theta)
-            pts = np.column_stack((x * c - w * s, x * s + w * c))
-            self.rec.set_time("time", duration=float(t))
-            rr.log("/beam/link", rr.LineStrips2D([pts], radii=0.02), recording=self.rec)
-            rr.log("/beam/payload", rr.Points2D([pts[-1]], radii=0.06), recording=self.rec)
+            if t + 1e-12 >= self._next_frame:
+                frames.append(k)
+                self._next_frame = t + BEAM_FRAME_INTERVAL
+        if not frames:
+            return
+        theta = values[frames, col[f"{plant}.theta"]]
+        names = [f"{plant}.q1"] + ([f"{plant}.q2"] if modes == 2 else [])
+        q = values[np.ix_(frames, [col[n] for n in names])]
+        w = BEAM_EXAGGERATION * (q @ shapes)  # (frames, points)
+        c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+        strips = np.stack((x * c - w * s, x * s + w * c), axis=-1)
+        index = [rr.TimeColumn("time", duration=np.asarray(times)[frames])]
+        rr.send_columns("/beam/link", indexes=index,
+                        columns=rr.LineStrips2D.columns(strips=list(strips)), recording=self.rec)
+        rr.send_columns("/beam/payload", indexes=index,
+                        columns=rr.Points2D.columns(positions=strips[:, -1, :]),
+                        recording=self.rec)
 
     def close(self) -> None:
         """Flush and disconnect."""

@@ -227,3 +227,24 @@ def test_ctrl_c_writes_partial_results_and_exits_130(fmu_cache, tmp_path):
     header, data = _read_csv(out / "results.csv")
     assert len(data) > 10 and np.all(np.isfinite(data))
     assert data[-1, 0] == pytest.approx(summary["final_time"])
+
+
+def test_unreachable_viewer_warns_and_the_run_goes_on(runner, tmp_path):
+    start = time.perf_counter()
+    result, out = _run(runner, tmp_path, "--stop", "0.2",
+                       "--rerun", "connect=rerun+http://127.0.0.1:9/proxy")
+    assert result.exit_code == 0, result.output
+    assert "Warning: no Rerun viewer listening at rerun+http://127.0.0.1:9/proxy" in result.output
+    assert (out / "results.csv").exists() and not (out / "run.rrd").exists()
+    assert time.perf_counter() - start < 30  # no gRPC retry stall
+
+
+def test_viewer_that_cannot_start_warns_and_the_run_goes_on(fmu_cache, tmp_path):
+    env = {**_env(fmu_cache), "PATH": "/usr/bin:/bin"}  # no 'rerun' executable
+    proc = subprocess.run(
+        [sys.executable, "-m", "flexlink.cli", "cosim", "run", "--stop", "0.2", "--rerun",
+         "spawn", "--out", str(tmp_path / "spawn")],
+        capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "Warning: could not start the Rerun viewer" in proc.stderr
+    assert (tmp_path / "spawn" / "results.csv").exists()
