@@ -21,6 +21,9 @@ def fmus() -> None:
     """Build and inspect flexlink's FMUs."""
 
 
+fmus.add_command(__import__("flexlink.cli_check", fromlist=["check"]).check)  # fmus check
+
+
 @fmus.command("build")
 @click.argument("names", nargs=-1)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
@@ -250,6 +253,9 @@ def view(run: Path) -> None:
     if exe is None:
         _fail("the Rerun viewer ('rerun', from rerun-sdk) is not on PATH", 1)
     subprocess.Popen([exe, str(path)])
+
+
+main.add_command(__import__("flexlink.cli_export", fromlist=["export"]).export)  # export
 
 
 if __name__ == "__main__":
