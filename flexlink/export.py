@@ -1,5 +1,11 @@
 """Export flexlink's FMUs for other FMI tools: reference runs, an SSP package, host set-up.
 
+:func:`write_export` writes the bundle ``flexlink export DIR`` makes: the four
+FMUs, the closed loop as an SSP 1.0 package (:func:`write_ssp`, read by fmpy's and
+by libcosim's SSP loaders, :func:`simulate_ssp_fmpy`, :func:`simulate_ssp_libcosim`),
+one reference run per FMU and a README with the host set-up
+(:func:`host_environment`).
+
 Reference runs follow the layout of the FMI cross-check repository
 (``fmi-cross-check/fmus/2.0/cs/<platform>/<tool>/<version>/<Model>/``):
 
@@ -47,6 +53,13 @@ __all__ = [
     "rerun_reference",
     "write_reference_run",
     "read_reference_run",
+    "ssd_xml",
+    "write_ssp",
+    "simulate_jacobi",
+    "simulate_ssp_fmpy",
+    "simulate_ssp_libcosim",
+    "host_environment",
+    "write_export",
 ]
 
 #: Communication step, stop time and relative tolerance of the reference runs.
@@ -336,3 +349,461 @@ def read_reference_run(directory: Path, model_identifier: str) -> ReferenceRun:
         _read_structured(directory / f"{model_identifier}_ref.csv"),
         options["StartTime"], options["StopTime"], options["StepSize"], options["RelTol"],
     )
+
+
+# ------------------------------------------------------------------------ SSP
+_SSD_NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+}
+
+
+def _ssv_value(var_type: str, value: Any) -> str:
+    if var_type == "Real":
+        return repr(float(value))
+    if var_type == "Integer":
+        return str(int(value))
+    if var_type == "Boolean":
+        if isinstance(value, str):
+            value = value.strip().lower() in ("true", "1")
+        return "true" if value else "false"
+    return str(value)
+
+
+def ssd_xml(spec, fmu_paths: Mapping[str, Path], name: str = "flexlink") -> bytes:
+    """The ``SystemStructure.ssd`` of ``spec`` (see :func:`write_ssp`)."""
+    from xml.etree.ElementTree import Element, SubElement, indent, register_namespace, tostring
+
+    from fmpy import read_model_description
+
+    for prefix, uri in _SSD_NS.items():
+        register_namespace(prefix, uri)
+    ssd, ssc, ssv, osp = (f"{{{_SSD_NS[p]}}}" for p in ("ssd", "ssc", "ssv", "osp"))
+    root = Element(f"{ssd}SystemStructureDescription", {"version": "1.0", "name": name})
+    system = SubElement(root, f"{ssd}System", {
+        "name": name, "description": "flexlink closed loop: plant, observer, controller"})
+    elements = SubElement(system, f"{ssd}Elements")
+    for inst in spec.instances.values():
+        md = read_model_description(str(fmu_paths[inst.fmu]))
+        model = md.coSimulation.modelIdentifier
+        variables = {v.name: v for v in md.modelVariables}
+        comp = SubElement(elements, f"{ssd}Component", {
+            "name": inst.name, "type": "application/x-fmu-sharedlibrary",
+            "source": f"resources/{model}.fmu"})
+        connectors = SubElement(comp, f"{ssd}Connectors")
+        kinds = [v for v in md.modelVariables
+                 if v.causality in ("input", "output") and v.type == "Real"]
+        kinds += [variables[p] for p in inst.parameters]
+        for var in kinds:
+            conn = SubElement(connectors, f"{ssd}Connector",
+                              {"name": var.name, "kind": var.causality})
+            SubElement(conn, f"{ssc}{var.type}")
+        if inst.parameters:
+            bindings = SubElement(comp, f"{ssd}ParameterBindings")
+            binding = SubElement(bindings, f"{ssd}ParameterBinding")
+            values = SubElement(binding, f"{ssd}ParameterValues")
+            pset = SubElement(values, f"{ssv}ParameterSet",
+                              {"version": "1.0", "name": f"{inst.name}_parameters"})
+            params = SubElement(pset, f"{ssv}Parameters")
+            for pname, value in inst.parameters.items():
+                var = variables[pname]
+                param = SubElement(params, f"{ssv}Parameter", {"name": pname})
+                SubElement(param, f"{ssv}{var.type}", {"value": _ssv_value(var.type, value)})
+    connections = SubElement(system, f"{ssd}Connections")
+    for c in spec.connections:
+        SubElement(connections, f"{ssd}Connection", {
+            "startElement": c.source_instance, "startConnector": c.source_variable,
+            "endElement": c.target_instance, "endConnector": c.target_variable})
+    experiment = SubElement(root, f"{ssd}DefaultExperiment",
+                            {"startTime": "0.0", "stopTime": repr(float(spec.stop))})
+    annotations = SubElement(experiment, f"{ssd}Annotations")
+    annotation = SubElement(annotations, f"{ssc}Annotation", {"type": "com.opensimulationplatform"})
+    algorithm = SubElement(annotation, f"{osp}Algorithm")
+    SubElement(algorithm, f"{osp}FixedStepAlgorithm", {"baseStepSize": repr(float(spec.step))})
+    indent(root, space="  ")
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="utf-8") + b"\n"
+
+
+def write_ssp(spec, fmu_paths: Mapping[str, Path], path: Path) -> Path:
+    """Write ``spec`` as an SSP 1.0 package: ``SystemStructure.ssd`` + ``resources/<Model>.fmu``.
+
+    Parameters
+    ----------
+    spec : flexlink.orchestrator.system.SystemSpec
+        The closed loop.
+    fmu_paths : mapping
+        ``.fmu`` per FMU key used in ``spec``.
+    path : Path
+        The ``.ssp`` file to write.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Notes
+    -----
+    Written for the subset that two foreign masters read:
+
+    - one flat system of components, connections only between component
+      connectors, *no system-level connectors* (libcosim's reader rejects
+      connections to the system);
+    - every Real input and output of each FMU is a connector (fmpy's SSP
+      simulation records connectors only), with the bound parameters as
+      ``kind="parameter"`` connectors;
+    - parameter values inline per component (``ParameterBindings`` /
+      ``ParameterValues`` / ``ssv:ParameterSet``, names relative to the component),
+      which libcosim applies; fmpy's ``simulate_ssp`` reads but does not apply
+      bindings, so :func:`simulate_ssp_fmpy` passes them on;
+    - the communication step in the OSP annotation of ``DefaultExperiment``
+      (``osp:FixedStepAlgorithm baseStepSize``) and the stop time as ``stopTime``.
+
+    The archive is reproducible (sorted entries, fixed timestamps).
+    """
+    import zipfile
+
+    from fmpy import read_model_description
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    entries = {"SystemStructure.ssd": ssd_xml(spec, fmu_paths, path.stem)}
+    for key in sorted({i.fmu for i in spec.instances.values()}):
+        model = read_model_description(str(fmu_paths[key])).coSimulation.modelIdentifier
+        entries[f"resources/{model}.fmu"] = Path(fmu_paths[key]).read_bytes()
+    with zipfile.ZipFile(path, "w") as zf:
+        for name in sorted(entries):
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, entries[name])
+    return path
+
+
+# ------------------------------------------------------------ foreign masters
+def _outputs_of(md) -> list[str]:
+    return [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+
+
+def simulate_jacobi(spec, fmu_paths: Mapping[str, Path], initial_exchange: bool = True):
+    """Run ``spec`` with flexlink's FMUs the way a parallel (Jacobi) master does.
+
+    This reproduces libcosim's ``fixed_step_algorithm`` (and fmpy's
+    ``simulate_ssp``): every FMU steps ``t_k -> t_k+1`` with the inputs it got
+    from the outputs read after the previous step, its outputs are read right
+    after its ``doStep`` and only then passed on. An output with direct
+    feedthrough read at ``t_k+1`` is therefore that of the inputs of ``t_k``, and
+    each feedthrough stage between the plant and the torque adds one step of
+    delay: on true states the plant gets ``tau(x(t_k-1))`` over ``t_k -> t_k+1``
+    where flexlink's Gauss-Seidel master gives ``tau(x(t_k))``; through the
+    observer, two steps. At initialisation, as libcosim does, as many exchange
+    iterations as there are instances make the initial values consistent; with
+    ``initial_exchange=False`` every input gets 0.0 for the first step instead, as
+    in fmpy's ``simulate_ssp`` (its connectors start at 0.0).
+
+    Returns
+    -------
+    flexlink.orchestrator.master.RunResult
+        Columns ``instance.output`` for every Real output, rows at ``k * step``.
+    """
+    import shutil
+
+    from fmpy import extract, read_model_description
+
+    from .orchestrator.fmi import FmuInstance
+    from .orchestrator.master import RunResult, communication_points, step_length
+
+    mds = {k: read_model_description(str(p)) for k, p in fmu_paths.items()}
+    names = list(spec.instances)
+    columns = [f"{n}.{v}" for n in names for v in _outputs_of(mds[spec.instances[n].fmu])]
+    index = {c: i for i, c in enumerate(columns)}
+    times = communication_points(spec.step, spec.stop)
+    values = np.full((len(times), len(columns)), np.nan)
+    unzipped = {k: extract(str(fmu_paths[k])) for k in {i.fmu for i in spec.instances.values()}}
+    instances: dict[str, FmuInstance] = {}
+    try:
+        readers, writers = [], []
+        col = 0
+        for name in names:
+            inst_spec = spec.instances[name]
+            md = mds[inst_spec.fmu]
+            inst = FmuInstance(name, md, unzipped[inst_spec.fmu])
+            instances[name] = inst
+            inst.setup(0.0, spec.stop)
+            inst.enter_initialization()
+            inst.set_start_values(inst_spec.parameters)
+            outs = _outputs_of(md)
+            readers.append((inst.reader(outs), slice(col, col + len(outs))))
+            col += len(outs)
+            conns = [c for c in spec.connections if c.target_instance == name]
+            if conns:
+                writers.append((inst.writer([c.target_variable for c in conns]),
+                                np.array([index[c.source] for c in conns])))
+        row = np.zeros(len(columns))
+
+        def read_all(out: np.ndarray) -> None:
+            for read, sl in readers:
+                segment = out[sl]
+                read(segment)
+                out[sl] = segment
+
+        read_all(row)
+        for _ in names:  # libcosim's initial value iterations
+            for write, cols in writers:
+                write(row[cols])
+            read_all(row)
+        for inst in instances.values():
+            inst.exit_initialization()
+        values[0] = row
+        first = values[0] if initial_exchange else np.zeros(len(columns))
+        for k in range(len(times) - 1):
+            t = float(times[k])
+            for write, cols in writers:
+                write((values[k] if k else first)[cols])
+            h = step_length(times, k, spec.step)
+            for inst in instances.values():
+                inst.step(t, h)
+            read_all(values[k + 1])
+    finally:
+        for inst in instances.values():
+            inst.free()
+        for d in unzipped.values():
+            shutil.rmtree(d, ignore_errors=True)
+    return RunResult(columns, times, values)
+
+
+def _ssp_parameters(ssp_path: Path):
+    """The component parameter bindings of an SSP, as one fmpy ``ParameterSet`` with
+    ``component.parameter`` names and typed values."""
+    from fmpy.ssp.ssd import Component, Parameter, ParameterSet, read_ssd
+
+    ssd = read_ssd(str(ssp_path))
+    result = ParameterSet(name="bindings")
+    for element in ssd.system.elements:
+        if not isinstance(element, Component):
+            continue
+        for binding in element.parameterBindings:
+            for pset in binding.parameterValues:
+                for p in pset.parameters:
+                    value: Any = p.value
+                    if p.type == "Real":
+                        value = float(value)
+                    elif p.type == "Integer":
+                        value = int(value)
+                    elif p.type == "Boolean":
+                        value = str(value).strip().lower() in ("true", "1")
+                    result.parameters.append(Parameter(name=f"{element.name}.{p.name}",
+                                                       type=p.type, value=value))
+    return result
+
+
+def simulate_ssp_fmpy(ssp_path: Path, step: float, stop: float):
+    """Run an SSP with fmpy's SSP simulation (``fmpy.ssp.simulation.simulate_ssp``).
+
+    fmpy reads the component parameter bindings but does not apply them; they are
+    passed as its ``parameter_set``. fmpy's master is Jacobi-style like libcosim's,
+    with two differences: connectors start at 0.0 (no initial exchange) and each
+    row it returns is labelled with the *start* of the step whose outputs it holds.
+    The rows are relabelled here to the time they belong to, ``t_k+1``.
+
+    Returns
+    -------
+    flexlink.orchestrator.master.RunResult
+        Columns ``component.output``, rows at ``k * step`` for ``k >= 1``.
+    """
+    from fmpy import read_model_description
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssd
+
+    from .orchestrator.master import RunResult
+
+    raw = simulate_ssp(str(ssp_path), start_time=0.0, stop_time=stop - 0.5 * step,
+                       step_size=step, parameter_set=_ssp_parameters(ssp_path))
+    import zipfile
+
+    ssd = read_ssd(str(ssp_path))
+    columns = []
+    with zipfile.ZipFile(ssp_path) as zf:
+        for comp in ssd.system.elements:
+            import io
+
+            md = read_model_description(io.BytesIO(zf.read(comp.source)))
+            columns += [f"{comp.name}.{v}" for v in _outputs_of(md)]
+    times = np.round((raw["time"] + step) / step) * step
+    return RunResult(columns, times, np.column_stack([raw[c] for c in columns]))
+
+
+def simulate_ssp_libcosim(ssp_path: Path, step: float, stop: float):
+    """Run an SSP with OSP libcosim through ``libcosimpy`` (a parallel fixed-step master).
+
+    Returns
+    -------
+    flexlink.orchestrator.master.RunResult
+        Every Real output of every slave (``slave.variable``), rows at ``k * step``
+        from 0 (the values after initialisation) to ``stop``.
+    """
+    from libcosimpy.CosimEnums import CosimVariableCausality, CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    from .orchestrator.master import RunResult
+
+    log_output_level(CosimLogLevel.WARNING)
+    nanos = int(round(step * 1e9))
+    execution = CosimExecution.from_ssp_file(str(ssp_path), step_size=nanos)
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    slaves = []
+    columns = []
+    for info in sorted(execution.slave_infos(), key=lambda s: s.index):
+        name = info.name.decode()
+        refs = [(v.name.decode(), v.reference) for v in execution.slave_variables(info.index)
+                if v.causality == CosimVariableCausality.OUTPUT.value
+                and v.type == CosimVariableType.REAL.value]
+        slaves.append((info.index, [r for _, r in refs]))
+        columns += [f"{name}.{n}" for n, _ in refs]
+    n = int(round(stop / step))
+    values = np.full((n + 1, len(columns)), np.nan)
+    for k in range(n + 1):
+        if k > 0 and not execution.step():
+            raise RuntimeError(f"libcosim: step {k} failed")
+        row = []
+        for index, refs in slaves:
+            row += observer.last_real_values(index, refs)
+        values[k] = row
+    return RunResult(columns, np.arange(n + 1) * step, values)
+
+
+# ------------------------------------------------------------- host and bundle
+def host_environment() -> list[str]:
+    """The shell lines a host that is not a Python process needs on this machine.
+
+    pythonfmu's runtime embeds CPython: the host process must have ``libpython``
+    loaded with its symbols global (``LD_PRELOAD``), and the FMUs' Python code
+    must find numpy, scipy and pythonfmu (``PYTHONPATH``: the ``site-packages``
+    folders that hold them, for the Python running this function).
+
+    Returns
+    -------
+    list of str
+        ``export LD_PRELOAD=...`` and ``export PYTHONPATH=...``.
+    """
+    import sysconfig
+
+    import numpy
+    import pythonfmu
+    import scipy
+
+    libdir = Path(sysconfig.get_config_var("LIBDIR") or "")
+    soname = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
+    lib = libdir / str(soname)
+    if not lib.is_file():
+        raise RuntimeError(f"this Python has no shared libpython ({lib} missing): a non-Python "
+                           "host cannot load the FMUs with it (build Python --enable-shared)")
+    folders: list[str] = []
+    for module in (numpy, scipy, pythonfmu):
+        folder = str(Path(module.__file__).resolve().parent.parent)
+        if folder not in folders:
+            folders.append(folder)
+    return [f"export LD_PRELOAD={lib}", f"export PYTHONPATH={':'.join(folders)}"]
+
+
+def _readme(spec, models: dict[str, str], ssp_name: str) -> str:
+    host = "\n".join(host_environment())
+    lines = [
+        "# flexlink export",
+        "",
+        f"FMI 2.0 co-simulation FMUs ({', '.join(sorted(models.values()))}), the closed loop as an "
+        f"SSP 1.0 package (`{ssp_name}`: " + ", ".join(
+            f"{n} = {i.fmu}" for n, i in spec.instances.items())
+        + f"; step {spec.step!r} s, stop {spec.stop!r} s) and one reference run per FMU in the "
+        "FMI cross-check layout (`<Model>_in.csv`, `<Model>_ref.csv`, `<Model>_ref.opt`).",
+        "",
+        "## What a host needs",
+        "",
+        "- CPython 3.11 or newer, built with a shared libpython, with numpy, scipy and "
+        "pythonfmu importable (`needsExecutionTool=\"true\"`: the FMUs run Python code).",
+        "- A host that is not a Python process (a C/C++ master such as libcosim's `cosim`, "
+        "a vendor tool): before starting it, on this machine,",
+        "",
+        "```sh",
+        host,
+        "```",
+        "",
+        "  (`flexlink export --host-env` prints these lines for the machine it runs on.)",
+        "",
+        "## Reference runs",
+        "",
+        "Inputs are sampled at the communication points and held over each step "
+        "(zero-order hold; linear interpolation of `_in.csv` gives the same values at those "
+        "points). `_ref.csv` holds, at each `t_k`, the outputs read after setting the inputs "
+        "of `t_k` (then `doStep(t_k, StepSize)`). Compare within `RelTol` times each "
+        "signal's peak magnitude.",
+        "",
+        "## Masters that step in parallel",
+        "",
+        "flexlink's master is Gauss-Seidel: plant -> observer -> controller at each "
+        "communication point, so the torque applied over `t_k -> t_k+1` uses the states of "
+        "`t_k`. A Jacobi-style master (libcosim steps its FMUs in parallel; fmpy's SSP "
+        "simulation does the same serially) passes outputs only after every FMU stepped: the "
+        "torque is one step late on true states, two through the observer. This changes "
+        "the loop: at a 1 ms step the delayed loop diverges (on true states the torque "
+        "reaches about 4.4 kN m within 0.5 s against a 67 N m peak); at 0.5 ms and below "
+        "it stays close (hub angle within about 3e-3 rad of flexlink's run over 0.5 s, "
+        "shrinking in proportion to the step). See flexlink's README, "
+        "\"Export to other FMI tools\".",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None = None,
+                 reference_stop: float = REFERENCE_STOP) -> dict[str, Path]:
+    """Write the four FMUs, the SSP of ``scenario``, the reference runs and a README.
+
+    Parameters
+    ----------
+    directory : Path
+        Destination (created).
+    scenario : flexlink.orchestrator.system.SystemSpec
+        The closed loop for the ``.ssp`` (e.g. from
+        :func:`~flexlink.orchestrator.system.preset`).
+    fmu_paths : mapping, optional
+        FMU per key (default: :func:`~flexlink.fmus.build.cached_fmu`).
+    reference_stop : float
+        Stop time of the reference runs [s].
+
+    Returns
+    -------
+    dict
+        Written files by name (``fmu:<key>``, ``ssp``, ``ref:<key>``, ``README``).
+    """
+    import shutil
+
+    from fmpy import read_model_description
+
+    from .fmus.build import FMU_SPECS, cached_fmu
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = {k: Path(fmu_paths[k]) if fmu_paths and k in fmu_paths else cached_fmu(k)
+             for k in FMU_SPECS}
+    written: dict[str, Path] = {}
+    models = {}
+    for key, src in paths.items():
+        model = read_model_description(str(src)).coSimulation.modelIdentifier
+        models[key] = model
+        dst = directory / f"{model}.fmu"
+        shutil.copyfile(src, dst)
+        written[f"fmu:{key}"] = dst
+    ssp_name = "flexlink.ssp"
+    written["ssp"] = write_ssp(scenario, paths, directory / ssp_name)
+    for key in paths:
+        written[f"ref:{key}"] = write_reference_run(
+            key, paths[key], directory, stop=reference_stop, loop_fmus=paths)["ref"]
+    readme = directory / "README.md"
+    readme.write_text(_readme(scenario, models, ssp_name))
+    written["README"] = readme
+    return written

@@ -73,3 +73,142 @@ def test_plant_reference_equals_fmpy_simulate_fmu(reference_dir, all_fmus):
     for name in run.output_names:
         np.testing.assert_allclose(got[name], run.reference[name], rtol=0,
                                    atol=run.tolerance(name))
+
+
+# ------------------------------------------------------------------- SSP
+#: A loop that stays stable with the Jacobi delay (see the README): FSMC on true states,
+#: two modes, 0.5 ms, 0.5 s.
+SSP_STEP, SSP_STOP = 5e-4, 0.5
+
+
+@pytest.fixture(scope="module")
+def ssp_case(all_fmus, tmp_path_factory):
+    from flexlink.export import simulate_jacobi, write_ssp
+
+    spec = preset("fsmc", "true", 2, step=SSP_STEP, stop=SSP_STOP)
+    ssp = write_ssp(spec, all_fmus, tmp_path_factory.mktemp("ssp") / "loop.ssp")
+    return {
+        "spec": spec, "ssp": ssp,
+        "gauss_seidel": CoSimulation(spec, all_fmus).run(),
+        "jacobi": simulate_jacobi(spec, all_fmus),
+        "jacobi_zero_start": simulate_jacobi(spec, all_fmus, initial_exchange=False),
+    }
+
+
+def _assert_close(got, want, columns, rows, rel):
+    for name in columns:
+        a, b = got.column(name)[rows[0]], want.column(name)[rows[1]]
+        np.testing.assert_allclose(a, b, rtol=0, atol=rel * max(1.0, np.abs(b).max()),
+                                   err_msg=name)
+
+
+def test_ssp_package_layout(ssp_case, all_fmus):
+    import zipfile
+
+    with zipfile.ZipFile(ssp_case["ssp"]) as zf:
+        names = sorted(zf.namelist())
+        ssd = zf.read("SystemStructure.ssd").decode()
+    assert names == ["SystemStructure.ssd"] + sorted(
+        f"resources/{FMU_SPECS[k].model_identifier}.fmu" for k in ("plant", "observer", "fsmc"))
+    assert '<ssv:Integer value="2" />' in ssd  # the plant's n_modes binding
+    assert 'baseStepSize="0.0005"' in ssd
+    # no system-level connectors (libcosim rejects them)
+    assert ssd.count("<ssd:Connectors>") == 3
+
+
+def test_ssp_runs_in_fmpy(ssp_case):
+    """fmpy's SSP master == flexlink's FMUs on a Jacobi schedule with zero initial inputs,
+    to 1e-12 of each signal's peak (same FMUs, same calls in the same order)."""
+    from flexlink.export import simulate_ssp_fmpy
+
+    got = simulate_ssp_fmpy(ssp_case["ssp"], SSP_STEP, SSP_STOP)
+    want = ssp_case["jacobi_zero_start"]
+    assert len(got.time) == len(want.time) - 1
+    np.testing.assert_allclose(got.time, want.time[1:], rtol=0, atol=1e-12)
+    assert np.abs(got.column("controller.tau")).max() > 40.0
+    _assert_close(got, want, want.columns, (slice(None), slice(1, None)), 1e-12)
+    _assert_gauss_seidel_band(got, ssp_case["gauss_seidel"], (slice(None), slice(1, None)))
+
+
+def _assert_gauss_seidel_band(got, gauss_seidel, rows):
+    """Against flexlink's Gauss-Seidel run the one-step torque delay shows: the hub angle
+    within 5e-3 rad (measured 2.6e-3), the tip within 2e-3 m (1.0e-3) over 0.5 s at 0.5 ms.
+    Before the controller switches on (0.02 s) nothing differs."""
+    for name, band in (("plant.theta", 5e-3), ("plant.tip_deflection", 2e-3)):
+        diff = np.abs(got.column(name)[rows[0]] - gauss_seidel.column(name)[rows[1]])
+        assert diff.max() < band, (name, diff.max())
+        assert diff.max() > 1e-2 * band  # the band is not vacuous: the delay is visible
+    t = gauss_seidel.time[rows[1]]
+    early = t <= 0.02
+    np.testing.assert_allclose(got.column("plant.theta")[rows[0]][early],
+                               gauss_seidel.column("plant.theta")[rows[1]][early], atol=1e-12)
+
+
+def test_ssp_runs_in_libcosim(ssp_case):
+    """libcosim's parallel master == flexlink's FMUs on a Jacobi schedule (with libcosim's
+    initial value iterations), to 1e-9 of each signal's peak; measured 2e-12 (libcosim
+    counts time in integer nanoseconds). Row 0 is skipped: libcosim's last-value
+    observer has nothing before the first step."""
+    pytest.importorskip("libcosimpy")
+    from flexlink.export import simulate_ssp_libcosim
+
+    got = simulate_ssp_libcosim(ssp_case["ssp"], SSP_STEP, SSP_STOP)
+    want = ssp_case["jacobi"]
+    assert sorted(got.columns) == sorted(want.columns)
+    np.testing.assert_allclose(got.time, want.time, rtol=0, atol=1e-12)
+    _assert_close(got, want, want.columns, (slice(1, None), slice(1, None)), 1e-9)
+    _assert_gauss_seidel_band(got, ssp_case["gauss_seidel"], (slice(1, None), slice(1, None)))
+
+
+def test_jacobi_delay_destabilises_the_loop_at_1ms(all_fmus):
+    """Why the SSP case runs at 0.5 ms: at 1 ms the torque delay of a parallel master
+    makes the FSMC loop diverge (measured peak torque 4.4 kN m against 67 N m)."""
+    from flexlink.export import simulate_jacobi
+
+    spec = preset("fsmc", "true", 2, step=1e-3, stop=0.5)
+    gauss_seidel = CoSimulation(spec, all_fmus).run()
+    jacobi = simulate_jacobi(spec, all_fmus)
+    peak_gs = np.abs(gauss_seidel.column("controller.tau")).max()
+    peak_j = np.abs(jacobi.column("controller.tau")).max()
+    assert peak_gs < 100.0
+    assert peak_j > 10 * peak_gs
+
+
+# ------------------------------------------------------------------- CLI
+def test_cli_host_env_prints_the_lines():
+    import sysconfig
+    from pathlib import Path
+
+    from click.testing import CliRunner
+
+    from flexlink.cli import main
+
+    result = CliRunner().invoke(main, ["export", "--host-env"])
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert len(lines) == 2
+    lib = lines[0].removeprefix("export LD_PRELOAD=")
+    assert Path(lib).is_file() and Path(lib).name == sysconfig.get_config_var("INSTSONAME")
+    folders = lines[1].removeprefix("export PYTHONPATH=").split(":")
+    assert all((Path(f) / "numpy").is_dir() or (Path(f) / "scipy").is_dir() for f in folders)
+
+
+def test_cli_export_writes_the_bundle(all_fmus, tmp_path, monkeypatch):
+    import flexlink.fmus.build as build
+    from click.testing import CliRunner
+
+    from flexlink.cli import main
+    from flexlink.export import read_reference_run
+
+    monkeypatch.setattr(build, "cached_fmu", lambda key, cache_dir=None: all_fmus[key])
+    out = tmp_path / "bundle"
+    result = CliRunner().invoke(main, ["export", str(out), "--states", "true",
+                                       "--step", "5e-4", "--stop", "0.2"])
+    assert result.exit_code == 0, result.output
+    for key in FMU_SPECS:
+        model = FMU_SPECS[key].model_identifier
+        assert (out / f"{model}.fmu").read_bytes() == all_fmus[key].read_bytes()
+        assert len(read_reference_run(out, model).reference) == 1001
+    assert (out / "flexlink.ssp").is_file()
+    readme = (out / "README.md").read_text()
+    assert "LD_PRELOAD=" in readme and "PYTHONPATH=" in readme and "Jacobi" in readme
