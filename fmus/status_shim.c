@@ -45,6 +45,8 @@ INNER(fmi2GetRealOutputDerivatives) INNER(fmi2DoStep) INNER(fmi2CancelStep)
 INNER(fmi2GetStatus) INNER(fmi2GetRealStatus) INNER(fmi2GetIntegerStatus)
 INNER(fmi2GetBooleanStatus) INNER(fmi2GetStringStatus)
 
+static void reset_python_state(void);
+
 static int load_inner(void) {
     if (inner_lib) return 1;
     Dl_info info;
@@ -56,6 +58,7 @@ static int load_inner(void) {
     strcpy(path + n - 3, INNER_SUFFIX);
     inner_lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!inner_lib) return 0;
+    atexit(reset_python_state);
 #define LOAD(name) inner_##name = (name##TYPE*)dlsym(inner_lib, #name); if (!inner_##name) return 0;
     LOAD(fmi2GetTypesPlatform) LOAD(fmi2GetVersion) LOAD(fmi2SetDebugLogging)
     LOAD(fmi2Instantiate) LOAD(fmi2FreeInstance) LOAD(fmi2SetupExperiment)
@@ -69,6 +72,31 @@ static int load_inner(void) {
     LOAD(fmi2GetStatus) LOAD(fmi2GetRealStatus) LOAD(fmi2GetIntegerStatus)
     LOAD(fmi2GetBooleanStatus) LOAD(fmi2GetStringStatus)
     return 1;
+}
+
+/*
+ * pythonfmu's runtime has a library destructor (finalizePythonInterpreter) that
+ * resets a static shared_ptr. If the runtime is still loaded when the process
+ * exits, the C++ exit handlers destroy that shared_ptr first and the destructor
+ * then releases it again: a double free that corrupts the heap at exit (seen
+ * with valgrind; the first pythonfmu runtime loaded in a process cannot be
+ * unloaded, since the others bind to its unique C++ symbols). Resetting it
+ * from an exit handler registered after the runtime's own (so it runs before
+ * them, at exit or when this library is unloaded) leaves nothing to release twice.
+ */
+static void reset_python_state(void) {
+    if (!inner_lib) return;
+    void (*reset)(void) = (void (*)(void))dlsym(inner_lib, "finalizePythonInterpreter");
+    if (reset) reset();
+}
+
+/* On unload (library destructors run before this library's exit handlers). */
+__attribute__((destructor)) static void release_inner(void) {
+    if (inner_lib) {
+        reset_python_state();
+        dlclose(inner_lib);
+        inner_lib = NULL;
+    }
 }
 
 static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
