@@ -540,7 +540,8 @@ class _Session:
         self.h = h
         variable = bool(self.cs.canHandleVariableCommunicationStepSize)
         pattern = (1.0, 0.5, 2.0, 0.37, 1.5, 1.0, 0.25, 3.0) if variable else (1.0,)
-        self.steps = [h * pattern[k % len(pattern)] for k in range(24)]
+        self._pattern = pattern
+        self.steps = self.step_sizes(24)
         self.outputs = [v for v in self.vars if v.causality == "output"]
         self.real_outputs = [v for v in self.outputs if v.type == "Real"]
         self.inputs = [v for v in self.vars if v.causality == "input"]
@@ -550,7 +551,10 @@ class _Session:
         self.tunable = [v for v in self.parameters if v.variability == "tunable"]
         self._count = 0
 
-    # ------------------------------------------------------------ calls
+    def step_sizes(self, n: int) -> list[float]:
+        """``n`` communication steps: varying sizes when the FMU allows them."""
+        return [self.h * self._pattern[k % len(self._pattern)] for k in range(n)]
+
     def new(self, label: str) -> _Instance:
         self._count += 1
         return _Instance(self, f"{label}{self._count}")
@@ -830,13 +834,14 @@ def _check_state(s: _Session, ctx: dict) -> str:
         raise _SkipCheckError("canGetAndSetFMUstate=\"false\": not claimed")
     inst = s.new("state")
     inst.initialise()
-    steps = s.steps
-    inst.run(0.01, steps[:6])
+    # Save well into the run (past the switch-on of a controller, say), then 20 steps.
+    steps = s.step_sizes(60)
+    inst.run(0.01, steps[:40])
     saved_time = inst.time
     state = []
     inst.must("fmi2GetFMUstate", lambda: state.append(inst.slave.getFMUstate()))
     at_save = inst.outputs("at fmi2GetFMUstate")
-    first = inst.run(0.01, steps[6:18])
+    first = inst.run(0.01, steps[40:])
     results = []
     for attempt in (1, 2):  # a state can be restored more than once
         inst.must("fmi2SetFMUstate", lambda: inst.slave.setFMUstate(state[0]))
@@ -845,14 +850,14 @@ def _check_state(s: _Session, ctx: dict) -> str:
         if _max_diff([restored], [at_save]) > _SAME:
             raise _FailError(f"outputs after fmi2SetFMUstate (restore {attempt}) differ from "
                            "those at fmi2GetFMUstate")
-        results.append(inst.run(0.01, steps[6:18]))
+        results.append(inst.run(0.01, steps[40:]))
     inst.must("fmi2FreeFMUstate", lambda: inst.slave.freeFMUstate(state[0]))
     inst.free()
     diff = max(_max_diff(r, first) for r in results)
     if not diff <= _SAME:
         raise _FailError(f"save, step, restore, step again differs (max rel. diff {diff:.3g})")
     moved = _max_diff([first[-1]], [at_save]) > 0.0
-    return (f"save at t = {saved_time:.4g} s, 12 steps, restore (twice), 12 steps again: "
+    return (f"save at t = {saved_time:.4g} s, 20 steps, restore (twice), 20 steps again: "
             f"identical (max rel. diff {diff:.1g})" + ("" if moved else
                                                        "; note: the outputs did not move"))
 

@@ -181,15 +181,23 @@ def model_description_xml(
         "CoSimulation",
         {
             "modelIdentifier": model_identifier,
-            # The FMU runs Python code: it needs a CPython with numpy and scipy.
+            # Each flag is a claim that ``flexlink fmus check`` tests
+            # (tests/test_compliance.py):
+            # the FMU runs Python code: the host needs a CPython with numpy and scipy.
             "needsExecutionTool": "true",
+            # every core takes the step size of each doStep (the plant's ETDRK4
+            # caches its matrices per step, the observer its gain per step).
             "canHandleVariableCommunicationStepSize": "true",
-            "canInterpolateInputs": "false",
+            "canInterpolateInputs": "false",  # inputs are held over the step
             "maxOutputDerivativeOrder": "0",
             "canRunAsynchronuously": "false",
+            # vendored packages unique per FMU and source hash; no globals.
             "canBeInstantiatedOnlyOncePerProcess": "false",
             "canNotUseMemoryManagementFunctions": "true",
-            "canGetAndSetFMUstate": "false",
+            # TableSlave._get_fmu_state deep-copies all internal state (cores,
+            # numpy arrays, integrator state); rollback is tested.
+            "canGetAndSetFMUstate": "true",
+            # the state holds Python objects: no byte serialisation.
             "canSerializeFMUstate": "false",
             "providesDirectionalDerivative": "false",
         },

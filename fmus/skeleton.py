@@ -16,6 +16,7 @@ binary (``status_shim.c``) turns a call that logged an error into ``fmi2Error``.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -41,6 +42,13 @@ def pin_module_globals(namespace: dict) -> None:
     _PINNED.append(namespace)
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+
+#: Instance attributes that are not FMU state: pythonfmu's bookkeeping (the
+#: registered variables hold setters bound to this instance; the runtime keeps a
+#: reference to ``log_queue``) and the identity of the instance.
+_NOT_STATE = frozenset({"vars", "log_queue", "instance_name", "resources", "visible", "guid"})
+#: Key of the class that made a state (a state restores only into its own FMU).
+_STATE_CLASS = "__fmu_class__"
 
 
 class FmuError(ValueError):
@@ -238,6 +246,41 @@ class TableSlave(Fmi2Slave):
     @guarded
     def set_string(self, vrs: Iterable[int], values: Iterable[str]) -> None:
         self._set(vrs, values, str)
+
+    # ------------------------------------------------------------ FMU state
+    def _get_fmu_state(self) -> dict:
+        """``fmi2GetFMUstate``: a deep copy of everything the instance holds.
+
+        That is every variable, the time and flags, and the numeric core with its
+        numpy arrays, integrator state and caches (the plant's state vector and
+        stepper, the controllers' Phi and w, the observer's estimate and
+        prediction). pythonfmu keeps the returned object as the ``fmi2FMUstate``
+        until ``fmi2FreeFMUstate``. Costs only here: ``doStep`` is untouched.
+        """
+        try:
+            state = copy.deepcopy(
+                {k: v for k, v in self.__dict__.items() if k not in _NOT_STATE})
+        except BaseException as exc:  # noqa: BLE001 - nothing may cross the FMI boundary
+            self.log(f"{self.instance_name}: cannot copy the FMU state: {exc}", Fmi2Status.error)
+            return {}
+        state[_STATE_CLASS] = type(self)
+        return state
+
+    @guarded
+    def _set_fmu_state(self, state: dict) -> None:
+        """``fmi2SetFMUstate``: restore a state from :meth:`_get_fmu_state`.
+
+        The state is copied again, so it can be restored any number of times, and
+        attributes made after it was taken are dropped (the instance is exactly
+        as it was, including ``failed``: FMI lets a master restart from a state
+        after an ``fmi2Error``).
+        """
+        if not isinstance(state, dict) or state.get(_STATE_CLASS) is not type(self):
+            raise FmuError("fmi2SetFMUstate: not a state of this FMU")
+        restored = copy.deepcopy({k: v for k, v in state.items() if k != _STATE_CLASS})
+        for name in [k for k in self.__dict__ if k not in _NOT_STATE and k not in restored]:
+            delattr(self, name)
+        self.__dict__.update(restored)
 
     def _set(self, vrs, values, kind) -> None:
         names = self._names
