@@ -18,6 +18,7 @@ from flexlink.fmus.build import cached_fmu
 from flexlink.fmus.controllers.fuzzy import default_alpha_fis, default_eta_fis
 from flexlink.fmus.controllers.sliding import SlidingModeCore, SmcParameters
 from flexlink.fmus.plant.core import PlantCore
+from fmu_session import initialised_slave
 
 from flexlink.physics import LinkParameters
 
@@ -54,17 +55,7 @@ def core_run(kind: str, states) -> float:
 
 
 def fmu_run(fmu: Path, unzipdir: str, states) -> float:
-    from fmpy import read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
+    slave, vr = initialised_slave(fmu, unzipdir)
     in_vr = [vr[n] for n in STATES]
     tau_vr = [vr["tau"]]
     start = time.perf_counter()

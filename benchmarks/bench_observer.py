@@ -16,6 +16,7 @@ from pathlib import Path
 from flexlink.fmus.build import cached_fmu
 from flexlink.fmus.observer.luenberger import LuenbergerCore
 from flexlink.fmus.observer.sliding import SlidingModeCore
+from fmu_session import initialised_slave
 
 from flexlink.profiles import paper_like_torque
 
@@ -40,18 +41,8 @@ def core_run(kind: str, torques) -> float:
 
 
 def fmu_run(fmu: Path, unzipdir: str, kind: str, torques) -> float:
-    from fmpy import read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    slave.setString([vr["kind"]], [kind])
-    slave.exitInitializationMode()
+    slave, vr = initialised_slave(
+        fmu, unzipdir, lambda slave, vr: slave.setString([vr["kind"]], [kind]))
     theta_vr, tau_vr = [vr["theta"]], [vr["tau"]]
     out_vr = [vr[n] for n in ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat",
                               "innovation")]

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from flexlink.fmus.build import cached_fmu
 from flexlink.fmus.plant.core import PlantCore
+from fmu_session import initialised_slave
 
 from flexlink.physics import LinkParameters
 from flexlink.profiles import paper_like_torque
@@ -34,17 +35,7 @@ def core_run(torques) -> float:
 
 
 def fmu_run(fmu: Path, unzipdir: str, torques) -> float:
-    from fmpy import read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-    slave.instantiate()
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
+    slave, vr = initialised_slave(fmu, unzipdir)
     tau_vr = [vr["tau"]]
     out_vr = [vr[n] for n in ("theta", "q1", "theta_dot", "q1_dot", "tip_deflection")]
     slave.setReal(tau_vr, [0.0])

@@ -180,7 +180,7 @@ class TableSlave(Fmi2Slave):
         """Build the numeric core from the parameters (raise :class:`FmuError`)."""
 
     def refresh_outputs(self) -> None:
-        """Set the outputs that follow from the parameters alone (initial values)."""
+        """Write the outputs from the core (called once the core exists)."""
 
     def step(self, current_time: float, step_size: float) -> None:
         """Advance one communication step: read inputs, call the core, write outputs."""
@@ -213,9 +213,19 @@ class TableSlave(Fmi2Slave):
         self.time = current_time + step_size
         return True
 
+    def _initial_outputs(self) -> None:
+        # In initialisation mode the parameters may still change: rebuild the core
+        # for each read; while they are invalid the outputs keep their last values
+        # (fmi2ExitInitializationMode then reports the problem).
+        try:
+            self.build_core()
+        except FmuError:
+            return
+        self.refresh_outputs()
+
     def get_real(self, vrs: Iterable[int]) -> list[float]:
         if not self.initialised:
-            self.refresh_outputs()
+            self._initial_outputs()
         names = self._names
         return [float(getattr(self, names[vr])) for vr in vrs]
 

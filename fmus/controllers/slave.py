@@ -138,12 +138,6 @@ class _ControllerSlave(TableSlave):
         self.tau, self.s, self.phi = out.tau, out.s, out.phi
 
     def refresh_outputs(self) -> None:
-        if not self.initialised:
-            # In initialisation mode the parameters may still change: rebuild.
-            try:
-                self.build_core()
-            except FmuError:
-                return
         try:
             x = self._state()
         except FmuError:
@@ -163,7 +157,7 @@ class _ControllerSlave(TableSlave):
             # Direct feedthrough: the outputs at t_k follow the inputs set at t_k.
             try:
                 self._refresh()
-            except Exception as exc:  # noqa: BLE001 - the FMI boundary must catch all
+            except BaseException as exc:  # noqa: BLE001 - nothing may cross the FMI boundary
                 self.failed = True
                 self.log(f"{self.instance_name} at t = {self.time:.9g} s: {exc}",
                          Fmi2Status.error)

@@ -143,11 +143,6 @@ class FlexlinkObserver(TableSlave):
             raise FmuError(str(exc)) from None
 
     def refresh_outputs(self) -> None:
-        if not self.initialised:
-            try:
-                self.build_core()
-            except FmuError:
-                return
         self._correct(self.time)
 
     def step(self, current_time: float, step_size: float) -> None:

@@ -68,12 +68,6 @@ class FlexlinkPlant(TableSlave):
             raise FmuError(str(exc)) from None
 
     def refresh_outputs(self) -> None:
-        if not self.initialised:
-            # In initialisation mode the parameters may still change: rebuild.
-            try:
-                self.build_core()
-            except FmuError:
-                return
         self._write(self.core.outputs())
 
     def step(self, current_time: float, step_size: float) -> None:
