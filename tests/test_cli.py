@@ -248,3 +248,23 @@ def test_viewer_that_cannot_start_warns_and_the_run_goes_on(fmu_cache, tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "Warning: could not start the Rerun viewer" in proc.stderr
     assert (tmp_path / "spawn" / "results.csv").exists()
+
+
+def test_view_opens_a_saved_run_in_the_viewer(runner, tmp_path, monkeypatch):
+    result, out = _run(runner, tmp_path, "--stop", "0.1")
+    assert result.exit_code == 0, result.output
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    called = tmp_path / "called.txt"
+    fake = bindir / "rerun"
+    fake.write_text(f"#!/bin/sh\necho \"$@\" > {called}\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bindir}:{os.environ['PATH']}")
+    viewed = runner.invoke(main, ["view", str(out)])
+    assert viewed.exit_code == 0, viewed.output
+    deadline = time.monotonic() + 10
+    while not called.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert called.read_text().strip() == str(out / "run.rrd")
+    missing = runner.invoke(main, ["view", str(tmp_path / "nowhere")])
+    assert missing.exit_code == 2 and "no run.rrd there" in missing.output

@@ -147,3 +147,13 @@ def test_two_instances_are_independent(plant_fmu):
             solo.set(tau=50.0)
             solo.slave.doStep(k * 1e-3, 1e-3)
         assert solo.get("theta")[0] == theta_a
+
+
+def test_cache_is_keyed_by_the_sources(fmu_cache, plant_fmu):
+    from flexlink.fmus.build import cached_fmu
+
+    spec = FMU_SPECS["plant"]
+    assert spec.source_hash()[:16] in str(plant_fmu)  # a source change means a new build
+    before = plant_fmu.stat().st_mtime_ns
+    assert cached_fmu("plant", fmu_cache) == plant_fmu  # built once, then reused
+    assert plant_fmu.stat().st_mtime_ns == before
