@@ -274,7 +274,6 @@ class CoSimulation:
             if plan.read is not None:
                 segment = row[plan.out_slice]
                 plan.read(segment)
-                row[plan.out_slice] = segment
                 if not np.all(np.isfinite(segment)):
                     bad = [f"{plan.inst.name}.{n} = {v!r}" for n, v in
                            zip(plan.outputs, segment.tolist(), strict=True) if not math.isfinite(v)]
