@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from flexlink.orchestrator.system import CONTROLLERS, STATE_SOURCES
+
 __all__ = ["main"]
 
 
@@ -101,9 +103,9 @@ def _fail(message: str, code: int = 2) -> None:
 
 
 @cosim.command("run")
-@click.option("--controller", type=click.Choice(["csmc", "fsmc"]), default=None,
+@click.option("--controller", type=click.Choice(CONTROLLERS), default=None,
               help="Controller FMU (preset; default fsmc).")
-@click.option("--states", type=click.Choice(["observer", "true"]), default=None,
+@click.option("--states", type=click.Choice(STATE_SOURCES), default=None,
               help="Controller states from the observer or the plant (default observer).")
 @click.option("--plant-modes", type=click.Choice(["1", "2"]), default=None,
               help="Elastic modes of the plant (default 2).")
@@ -177,7 +179,7 @@ def cosim_run(controller, states, plant_modes, step, stop, theta_d, params, conf
         if spec.step > spec.stop:
             raise ConfigError(f"step {spec.step!r}: must not exceed stop {spec.stop!r}")
         if theta_d is not None:
-            controllers = [n for n, i in spec.instances.items() if i.fmu in ("csmc", "fsmc")]
+            controllers = [n for n, i in spec.instances.items() if i.fmu in CONTROLLERS]
             if not controllers:
                 raise ConfigError("--theta-d: the system has no controller instance")
             for name in controllers:

@@ -7,14 +7,16 @@ from pathlib import Path
 
 import click
 
+from flexlink.orchestrator.system import CONTROLLERS, STATE_SOURCES
+
 __all__ = ["export"]
 
 
 @click.command("export")
 @click.argument("directory", type=click.Path(file_okay=False, path_type=Path), required=False)
-@click.option("--controller", type=click.Choice(["csmc", "fsmc"]), default="fsmc",
+@click.option("--controller", type=click.Choice(CONTROLLERS), default="fsmc",
               show_default=True, help="Controller of the SSP's closed loop.")
-@click.option("--states", type=click.Choice(["observer", "true"]), default="observer",
+@click.option("--states", type=click.Choice(STATE_SOURCES), default="observer",
               show_default=True, help="Controller states from the observer or the plant.")
 @click.option("--plant-modes", type=click.Choice(["1", "2"]), default="2", show_default=True,
               help="Elastic modes of the plant.")

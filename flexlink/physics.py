@@ -324,10 +324,6 @@ class LinkModel:
         e1[0] = 1.0
         return np.linalg.solve(self.mass_matrix(q), e1)
 
-    def drift(self, x: np.ndarray) -> np.ndarray:
-        """The torque-free accelerations ``g(x)`` (``accelerations(x, 0)``)."""
-        return self.accelerations(x, 0.0)
-
     # ------------------------------------------------------------------ energy
     def kinetic_energy(self, x: np.ndarray) -> float:
         """Kinetic energy of beam and payload, eq. 3 [J]."""

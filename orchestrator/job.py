@@ -21,11 +21,9 @@ import numpy as np
 
 from .master import CoSimulation, RunResult
 from .metrics import summarise
-from .system import SystemSpec
+from .system import CONTROLLERS, SystemSpec
 
 __all__ = ["JobOutcome", "run_job", "roles_of", "set_point_of", "write_csv"]
-
-_CONTROLLER_FMUS = ("csmc", "fsmc")
 
 
 @dataclass
@@ -51,7 +49,7 @@ def roles_of(spec: SystemSpec) -> dict[str, str]:
             roles.setdefault("plant", name)
         elif inst.fmu == "observer":
             roles.setdefault("observer", name)
-        elif inst.fmu in _CONTROLLER_FMUS:
+        elif inst.fmu in CONTROLLERS:
             roles.setdefault("controller", name)
     return roles
 

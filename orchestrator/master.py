@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +76,6 @@ class RunResult:
     interrupted: bool = False
     startup_time: float = 0.0
     loop_time: float = 0.0
-    extra: dict = field(default_factory=dict)
 
     @property
     def complete(self) -> bool:

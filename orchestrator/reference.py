@@ -18,18 +18,17 @@ import numpy as np
 from ..fmus.build import FMU_SPECS
 from .errors import ConfigError, FmuCallError
 from .master import RunResult, communication_points, step_length
-from .system import SystemSpec
+from .system import CONTROLLERS, SystemSpec
 
 __all__ = ["run_reference"]
 
 _ORDER = ("plant", "observer", "controller")
-_CONTROLLER_FMUS = ("csmc", "fsmc")
 
 
 def _role(fmu: str) -> str | None:
     if fmu in ("plant", "observer"):
         return fmu
-    return "controller" if fmu in _CONTROLLER_FMUS else None
+    return "controller" if fmu in CONTROLLERS else None
 
 
 class _Direct:

@@ -178,7 +178,6 @@ def test_unknown_choice_and_config_key(runner, tmp_path):
     result, out = _run(runner, tmp_path, "--config", str(config))
     assert result.exit_code == 2
     assert "experiment: unknown key 'horizon'" in result.output
-    assert "input p.tau is not connected" not in result.output or True
     assert not out.exists()
 
 
