@@ -23,10 +23,10 @@ __all__ = ["check"]
 @click.option("--cycles", type=click.IntRange(1, 100000), default=40, show_default=True,
               help="Instantiate/free cycles of the 'repeated' (memory) check.")
 def check(fmus: tuple[str, ...], as_json: bool, ref_dir: Path | None, cycles: int) -> None:
-    """Check FMI 2.0 co-simulation FMUs: flexlink's four by default.
+    """Check FMI 2.0 co-simulation FMUs: flexlink's five by default.
 
     FMU is a path to a .fmu file or the name of one of flexlink's FMUs (plant, csmc,
-    fsmc, observer; built on demand). Exits with status 1 when any check fails.
+    fsmc, observer, encoder; built on demand). Exits with status 1 when any check fails.
     """
     from flexlink.compliance import check_fmus, format_table
     from flexlink.fmus.build import FMU_SPECS, cached_fmu

@@ -174,11 +174,17 @@ def _fmt(value, scale=1.0, unit="", digits=3) -> str:
 
 
 def _print_summary(summary: dict, out_dir: Path, roles: dict) -> None:
+    from flexlink.orchestrator.metrics import REST_FROM
+
     rows = [
         ("2 % settling time", _fmt(summary["settling_time"], unit="s")),
         ("overshoot", _fmt(summary["overshoot"], unit="%", digits=2)),
         ("max |tip deflection|", _fmt(summary["max_abs_tip_deflection"], 1e3, "mm")),
         ("max |torque|", _fmt(summary["max_abs_torque"], unit="N m", digits=1)),
+        (f"torque RMS at rest (t > {REST_FROM:g} s)",
+         _fmt(summary["rms_torque_at_rest"], unit="N m", digits=2)),
+        (f"tip RMS at rest (t > {REST_FROM:g} s)",
+         _fmt(summary["rms_tip_deflection_at_rest"], 1e3, "mm")),
     ]
     errors = summary["max_abs_estimation_error"]
     units = {"theta": "rad", "q1": "m", "theta_dot": "rad/s", "q1_dot": "m/s"}

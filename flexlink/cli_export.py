@@ -9,7 +9,13 @@ from pathlib import Path
 import click
 
 from flexlink.orchestrator.schedules import SCHEDULES
-from flexlink.orchestrator.system import CONTROLLERS, DEFAULT_SCENARIO, PLANT_MODES, STATE_SOURCES
+from flexlink.orchestrator.system import (
+    CONTROLLERS,
+    DEFAULT_SCENARIO,
+    PLANT_MODES,
+    SENSORS,
+    STATE_SOURCES,
+)
 
 __all__ = ["export"]
 
@@ -33,6 +39,10 @@ def _fail(message: str, code: int = 2) -> None:
 @click.option("--plant-modes", type=click.Choice([str(m) for m in PLANT_MODES]),
               default=str(DEFAULT_SCENARIO.plant_modes), show_default=True,
               help="Elastic modes of the plant.")
+@click.option("--sensor", type=click.Choice(SENSORS), default=DEFAULT_SCENARIO.sensor,
+              show_default=True,
+              help="What the SSP's observer measures: the plant's hub angle, or an encoder "
+                   "component 'sensor' between them (at the encoder FMU's defaults).")
 @click.option("--step", type=float, default=DEFAULT_SCENARIO.step, show_default=True,
               help="Communication step of the SSP's experiment [s].")
 @click.option("--stop", type=float, default=DEFAULT_SCENARIO.stop, show_default=True,
@@ -44,8 +54,8 @@ def _fail(message: str, code: int = 2) -> None:
 @click.option("--host-env", is_flag=True,
               help="Print the LD_PRELOAD and PYTHONPATH lines a non-Python host needs, and exit.")
 def export(directory: Path | None, master: str, controller: str, states: str, plant_modes: str,
-           step: float, stop: float, force: bool, host_env: bool) -> None:
-    """Write the four FMUs, an SSP package of the closed loop and reference runs into DIRECTORY.
+           sensor: str, step: float, stop: float, force: bool, host_env: bool) -> None:
+    """Write the FMUs, an SSP package of the closed loop and reference runs into DIRECTORY.
 
     Refuses (exit 2, nothing written) a --master and --step with no validated parameter
     set, and a DIRECTORY that holds files it did not write, unless --force.
@@ -74,7 +84,7 @@ def export(directory: Path | None, master: str, controller: str, states: str, pl
     )
     from flexlink.orchestrator.system import preset
 
-    spec = preset(controller, states, int(plant_modes), step, stop)
+    spec = preset(controller, states, int(plant_modes), step, stop, sensor)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:

@@ -14,13 +14,19 @@ import click
 
 from flexlink.orchestrator.scenario import ScenarioOptions
 from flexlink.orchestrator.schedules import SCHEDULES
-from flexlink.orchestrator.system import CONTROLLERS, DEFAULT_SCENARIO, STATE_SOURCES
+from flexlink.orchestrator.system import (
+    CONTROLLERS,
+    DEFAULT_SCENARIO,
+    SENSOR_INSTANCE,
+    SENSORS,
+    STATE_SOURCES,
+)
 
 __all__ = ["scenario_options", "options_from", "fail", "SCENARIO_PARAMETERS"]
 
 #: The keyword arguments :func:`scenario_options` gives the command.
-SCENARIO_PARAMETERS = ("controller", "states", "plant_modes", "step", "stop", "theta_d",
-                       "master", "params", "config")
+SCENARIO_PARAMETERS = ("controller", "states", "plant_modes", "sensor", "step", "stop",
+                       "theta_d", "master", "params", "config")
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -40,6 +46,11 @@ def scenario_options(command: Callable) -> Callable:
                           f"(default {DEFAULT_SCENARIO.states})."),
         click.option("--plant-modes", type=click.Choice(["1", "2"]), default=None,
                      help=f"Elastic modes of the plant (default {DEFAULT_SCENARIO.plant_modes})."),
+        click.option("--sensor", type=click.Choice(SENSORS), default=None,
+                     help="What the observer measures: the plant's hub angle (ideal) or an "
+                          f"encoder instance '{SENSOR_INSTANCE}' between them, its parameters "
+                          f"through --param {SENSOR_INSTANCE}.NAME=VALUE (preset; default "
+                          f"{DEFAULT_SCENARIO.sensor})."),
         click.option("--step", type=float, default=None,
                      help=f"Communication step [s] (default {DEFAULT_SCENARIO.step:g})."),
         click.option("--stop", type=float, default=None,
@@ -60,9 +71,9 @@ def scenario_options(command: Callable) -> Callable:
 
 
 def options_from(controller, states, plant_modes, step, stop, theta_d, master, params,
-                 config, **_ignored) -> ScenarioOptions:
+                 config, sensor=None, **_ignored) -> ScenarioOptions:
     """The parsed click values as :class:`ScenarioOptions`."""
     return ScenarioOptions(controller=controller, states=states,
                            plant_modes=int(plant_modes) if plant_modes else None,
-                           step=step, stop=stop, theta_d=theta_d, master=master,
-                           params=tuple(params), config=config)
+                           sensor=sensor, step=step, stop=stop, theta_d=theta_d,
+                           master=master, params=tuple(params), config=config)

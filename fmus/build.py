@@ -149,6 +149,7 @@ FMU_SPECS: dict[str, FmuSpec] = {
         FmuSpec("FlexlinkCsmc", "csmc", "fmus.controllers.slave"),
         FmuSpec("FlexlinkFsmc", "fsmc", "fmus.controllers.slave"),
         FmuSpec("FlexlinkObserver", "observer", "fmus.observer.slave"),
+        FmuSpec("FlexlinkEncoder", "encoder", "fmus.encoder.slave"),
     )
 }
 

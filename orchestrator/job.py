@@ -52,11 +52,13 @@ class JobOutcome:
 
 
 def roles_of(spec: SystemSpec) -> dict[str, str]:
-    """Which instance plays the plant, the observer and the controller."""
+    """Which instance plays the plant, the sensor, the observer and the controller."""
     roles = {}
     for name, inst in spec.instances.items():
         if inst.fmu == "plant":
             roles.setdefault("plant", name)
+        elif inst.fmu == "encoder":
+            roles.setdefault("sensor", name)
         elif inst.fmu == "observer":
             roles.setdefault("observer", name)
         elif inst.fmu in CONTROLLERS:

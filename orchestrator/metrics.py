@@ -14,7 +14,13 @@ import numpy as np
 
 from .observers import Observer
 
-__all__ = ["settling_time", "summarise", "Summary", "SettlingTime", "ESTIMATED_STATES"]
+__all__ = ["settling_time", "summarise", "Summary", "SettlingTime", "ESTIMATED_STATES",
+           "REST_FROM", "RunningRms"]
+
+#: From this time on the arm of the paper's runs is at rest (theta within 2 % of
+#: theta_d from about 2.7 s; the last 1.5 s of the 5 s runs): the "at rest" RMS
+#: metrics measure what the loop does to a resting link (chatter, vibration).
+REST_FROM = 3.5
 
 #: observer output -> the plant output it estimates.
 ESTIMATED_STATES = {
@@ -60,6 +66,25 @@ def settling_time(t: np.ndarray, y: np.ndarray, target: float, band: float = 0.0
     return reducer.value
 
 
+class RunningRms:
+    """Root mean square of the points strictly after ``start``, fed in time order."""
+
+    def __init__(self, start: float) -> None:
+        self.start = start
+        self._squares = 0.0
+        self._count = 0
+
+    def update(self, t: np.ndarray, y: np.ndarray) -> None:
+        late = y[t > self.start]
+        self._squares += float(np.dot(late, late))
+        self._count += len(late)
+
+    @property
+    def value(self) -> float | None:
+        """``None`` before any point after ``start``."""
+        return math.sqrt(self._squares / self._count) if self._count else None
+
+
 def _max_abs(current: float | None, values: np.ndarray) -> float | None:
     """Running ``max |x|``; NaN anywhere stays NaN (an undefined metric)."""
     if len(values) == 0:
@@ -89,6 +114,8 @@ class Summary(Observer):
         time or overshoot.
     skip : float
         Estimation errors are taken after this time [s].
+    rest_from : float
+        The at-rest RMS values are taken after this time [s] (:data:`REST_FROM`).
 
     Attributes
     ----------
@@ -96,13 +123,17 @@ class Summary(Observer):
         After :meth:`finish` (or :meth:`result`): ``settling_time`` [s],
         ``overshoot`` [% of theta_d], ``max_abs_tip_deflection`` [m],
         ``max_abs_torque`` [N m], ``max_abs_estimation_error`` (per state, after
-        ``skip``), ``final_time`` [s].
+        ``skip``), ``rms_torque_at_rest`` [N m] and ``rms_tip_deflection_at_rest``
+        [m] (after ``rest_from``; ``None`` for a run that ends before),
+        ``final_time`` [s].
     """
 
-    def __init__(self, roles: dict[str, str], theta_d: float | None, skip: float = 0.1) -> None:
+    def __init__(self, roles: dict[str, str], theta_d: float | None, skip: float = 0.1,
+                 rest_from: float = REST_FROM) -> None:
         self.roles = roles
         self.theta_d = theta_d
         self.skip = skip
+        self.rest_from = rest_from
         self.metrics: dict = {}
 
     def start(self, columns, grid=None):
@@ -120,6 +151,7 @@ class Summary(Observer):
         self._settling = SettlingTime(self.theta_d) if self.theta_d else None
         self._excess: float | None = None
         self._tip_max = self._tau_max = None
+        self._tip_rms, self._tau_rms = RunningRms(self.rest_from), RunningRms(self.rest_from)
         self._error_max = {state: None for state in (self._errors or {})}
         self._final = None
 
@@ -136,8 +168,10 @@ class Summary(Observer):
             self._excess = excess if self._excess is None else max(self._excess, excess)
         if self._tip is not None:
             self._tip_max = _max_abs(self._tip_max, values[:, self._tip])
+            self._tip_rms.update(times, values[:, self._tip])
         if self._tau is not None:
             self._tau_max = _max_abs(self._tau_max, values[:, self._tau])
+            self._tau_rms.update(times, values[:, self._tau])
         if self._errors:
             late = times > self.skip
             if late.any():
@@ -153,6 +187,7 @@ class Summary(Observer):
         summary: dict = {
             "settling_time": None, "overshoot": None, "max_abs_tip_deflection": None,
             "max_abs_torque": None, "max_abs_estimation_error": None,
+            "rms_torque_at_rest": None, "rms_tip_deflection_at_rest": None,
             "final_time": self._final,
         }
         if self._theta is None or self._final is None:
@@ -162,13 +197,18 @@ class Summary(Observer):
             summary["overshoot"] = max(0.0, self._excess) / abs(self.theta_d) * 100.0
         summary["max_abs_tip_deflection"] = self._tip_max
         summary["max_abs_torque"] = self._tau_max
+        if self._tau is not None:
+            summary["rms_torque_at_rest"] = self._tau_rms.value
+        if self._tip is not None:
+            summary["rms_tip_deflection_at_rest"] = self._tip_rms.value
         if self._errors is not None:
             summary["max_abs_estimation_error"] = {
                 state: _finite_or_none(value) for state, value in self._error_max.items()}
         return summary
 
 
-def summarise(result, roles: dict[str, str], theta_d: float | None, skip: float = 0.1) -> dict:
+def summarise(result, roles: dict[str, str], theta_d: float | None, skip: float = 0.1,
+              rest_from: float = REST_FROM) -> dict:
     """The summary of a recorded run (see :class:`Summary`).
 
     Parameters
@@ -181,8 +221,10 @@ def summarise(result, roles: dict[str, str], theta_d: float | None, skip: float 
         Hub-angle set-point [rad].
     skip : float
         Estimation errors are taken after this time [s].
+    rest_from : float
+        The at-rest RMS values are taken after this time [s].
     """
-    summary = Summary(roles, theta_d, skip)
+    summary = Summary(roles, theta_d, skip, rest_from)
     summary.start(result.columns)
     summary.block(result.time, result.values)
     return summary.result()

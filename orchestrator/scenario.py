@@ -57,6 +57,8 @@ class ScenarioOptions:
         Preset choices (``--controller``, ``--states``).
     plant_modes : int or None
         ``--plant-modes``.
+    sensor : str or None
+        ``--sensor`` (``ideal`` or ``encoder``).
     step, stop : float or None
         ``--step``, ``--stop`` (they override a ``--config`` file's experiment).
     theta_d : float or None
@@ -78,6 +80,7 @@ class ScenarioOptions:
     controller: str | None = None
     states: str | None = None
     plant_modes: int | None = None
+    sensor: str | None = None
     step: float | None = None
     stop: float | None = None
     theta_d: float | None = None
@@ -116,9 +119,10 @@ class ScenarioOptions:
     def structure_problems(self) -> list[str]:
         """A ``--config`` combined with preset choices, malformed ``--param``."""
         problems = []
-        if self.from_file and (self.controller or self.states or self.plant_modes):
+        if self.from_file and (self.controller or self.states or self.plant_modes
+                               or self.sensor):
             problems.append("--config describes the whole system: do not combine it with "
-                            "--controller, --states or --plant-modes")
+                            "--controller, --states, --plant-modes or --sensor")
         for text in self.params:
             try:
                 parse_parameter_override(text)
@@ -185,7 +189,8 @@ def build_system(options: ScenarioOptions,
                       options.states or DEFAULT_SCENARIO.states,
                       int(options.plant_modes or DEFAULT_SCENARIO.plant_modes),
                       options.step if options.step is not None else DEFAULT_SCENARIO.step,
-                      options.stop if options.stop is not None else DEFAULT_SCENARIO.stop)
+                      options.stop if options.stop is not None else DEFAULT_SCENARIO.stop,
+                      options.sensor or DEFAULT_SCENARIO.sensor)
     found: list[str] = []
     if options.theta_d is not None:
         controllers = [n for n, i in spec.instances.items() if i.fmu in CONTROLLERS]

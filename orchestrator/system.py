@@ -49,6 +49,8 @@ __all__ = [
     "CONTROLLERS",
     "STATE_SOURCES",
     "PLANT_MODES",
+    "SENSORS",
+    "SENSOR_INSTANCE",
     "Scenario",
     "DEFAULT_SCENARIO",
 ]
@@ -56,6 +58,11 @@ __all__ = [
 CONTROLLERS = ("csmc", "fsmc")
 STATE_SOURCES = ("observer", "true")
 PLANT_MODES = (1, 2)
+#: What measures the hub angle for the observer: the plant's own output (``ideal``,
+#: no instance) or an encoder FMU instance between them.
+SENSORS = ("ideal", "encoder")
+#: The preset's name of the encoder instance (``--param sensor.NAME=VALUE``).
+SENSOR_INSTANCE = "sensor"
 #: What an instance may be called: it becomes a column prefix, a Rerun path and a
 #: TOML key, so a plain identifier.
 _INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -74,6 +81,9 @@ class Scenario:
         Communication step and stop time [s] (the paper's 1 ms, 5 s).
     master : str
         The master schedule (``gauss-seidel``, flexlink's own).
+    sensor : {"ideal", "encoder"}
+        What the observer measures: the plant's ``theta`` itself, or an encoder
+        instance ``sensor`` between them.
     """
 
     controller: str = "fsmc"
@@ -82,6 +92,7 @@ class Scenario:
     step: float = 1e-3
     stop: float = 5.0
     master: str = "gauss-seidel"
+    sensor: str = "ideal"
 
 
 #: The default job: FSMC on the observer's estimates, two-mode plant, 5 s at 1 ms.
@@ -309,6 +320,7 @@ def preset(
     plant_modes: int = DEFAULT_SCENARIO.plant_modes,
     step: float = DEFAULT_SCENARIO.step,
     stop: float = DEFAULT_SCENARIO.stop,
+    sensor: str = DEFAULT_SCENARIO.sensor,
 ) -> SystemSpec:
     """One of the paper's closed loops: plant, observer and a controller.
 
@@ -323,6 +335,12 @@ def preset(
         Elastic modes of the plant.
     step, stop : float
         Communication step and stop time [s].
+    sensor : {"ideal", "encoder"}
+        ``ideal``: the observer reads ``plant.theta`` (no sensor instance; the
+        system is exactly the one before sensors existed). ``encoder``: an
+        instance :data:`SENSOR_INSTANCE` of the encoder FMU between them
+        (``plant.theta -> sensor.theta``, ``sensor.theta_measured ->
+        observer.theta``); a controller on true states still reads the plant.
     """
     problems = []
     if controller not in CONTROLLERS:
@@ -331,10 +349,21 @@ def preset(
         problems.append(f"states = {states!r}: allowed: {', '.join(STATE_SOURCES)}")
     if plant_modes not in PLANT_MODES:
         problems.append(f"plant_modes = {plant_modes!r}: allowed: 1, 2")
+    if sensor not in SENSORS:
+        problems.append(f"sensor = {sensor!r}: allowed: {', '.join(SENSORS)}")
     if problems:
         raise ConfigError(problems)
-    connections = [
-        {"from": "plant.theta", "to": "observer.theta"},
+    instances = {"plant": {"fmu": "plant", "parameters": {"n_modes": plant_modes}}}
+    measured = "plant.theta"
+    connections = []
+    if sensor == "encoder":
+        instances[SENSOR_INSTANCE] = {"fmu": "encoder", "parameters": {}}
+        connections.append({"from": "plant.theta", "to": f"{SENSOR_INSTANCE}.theta"})
+        measured = f"{SENSOR_INSTANCE}.theta_measured"
+    instances["observer"] = {"fmu": "observer", "parameters": {}}
+    instances["controller"] = {"fmu": controller, "parameters": {}}
+    connections += [
+        {"from": measured, "to": "observer.theta"},
         {"from": "controller.tau", "to": "observer.tau"},
         {"from": "controller.tau", "to": "plant.tau"},
     ]
@@ -342,11 +371,7 @@ def preset(
                     for dst, src in _STATE_WIRING[states].items()]
     return parse_system({
         "experiment": {"step": step, "stop": stop},
-        "instances": {
-            "plant": {"fmu": "plant", "parameters": {"n_modes": plant_modes}},
-            "observer": {"fmu": "observer", "parameters": {}},
-            "controller": {"fmu": controller, "parameters": {}},
-        },
+        "instances": instances,
         "connections": connections,
     })
 
@@ -375,6 +400,8 @@ def parse_parameter_override(text: str) -> tuple[str, str, Any]:
 def apply_parameter(spec: SystemSpec, instance: str, name: str, value: Any) -> None:
     """Set a parameter's start value on an instance of ``spec``."""
     if instance not in spec.instances:
+        hint = (" (the sensor is ideal: --sensor encoder places one)"
+                if instance == SENSOR_INSTANCE else "")
         raise ConfigError(f"--param {instance}.{name}: unknown instance {instance!r}; "
-                          f"known: {', '.join(sorted(spec.instances))}")
+                          f"known: {', '.join(sorted(spec.instances))}{hint}")
     spec.instances[instance].parameters[name] = value

@@ -80,7 +80,7 @@ def test_bundle_holds_the_fmus_references_and_a_manifest_of_them(bundle, all_fmu
         assert len(read_reference_run(out, model).reference) == 5001  # DefaultExperiment
     listed = dict(line.split("  ")[::-1] for line in (out / MANIFEST).read_text().splitlines())
     files = sorted(p.name for p in out.iterdir() if p.name != MANIFEST)
-    assert sorted(listed) == files and len(files) == 4 + 1 + 12 + 1
+    assert sorted(listed) == files and len(files) == len(FMU_SPECS) * 4 + 1 + 1
     assert all(listed[name] == _sha256(out / name) for name in files)
     assert foreign_files(out) == []  # a second export may replace every file
 

@@ -1,4 +1,4 @@
-"""``flexlink fmus check``: passes on our four FMUs, fails (naming the check) on broken ones."""
+"""``flexlink fmus check``: passes on our five FMUs, fails (naming the check) on broken ones."""
 
 from __future__ import annotations
 
@@ -75,14 +75,15 @@ def _statuses(report) -> dict[str, str]:
     return {r.name: r.status for r in report["checks"]}
 
 
-def test_check_passes_on_our_four_fmus(all_fmus, fmu_cache, reference_dir, monkeypatch):
+def test_check_passes_on_our_five_fmus(all_fmus, fmu_cache, reference_dir, monkeypatch):
     monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))  # the default FMUs: built already
     result = CliRunner().invoke(main, ["fmus", "check", "--json", "--ref-dir",
                                        str(reference_dir)])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
     assert data["passed"] is True
-    assert [f["fmu"] for f in data["fmus"]] == ["plant", "csmc", "fsmc", "observer"]
+    assert [f["fmu"] for f in data["fmus"]] == ["plant", "csmc", "fsmc", "observer",
+                                                 "encoder"]
     for fmu in data["fmus"]:
         checks = {c["name"]: c for c in fmu["checks"]}
         assert set(checks) == _ALL
@@ -190,4 +191,4 @@ def _statuses_named(data: dict) -> dict[str, str]:
 def test_unknown_fmu_argument_is_a_usage_error():
     result = CliRunner().invoke(main, ["fmus", "check", "no-such-fmu"])
     assert result.exit_code == 2
-    assert "neither an .fmu file nor one of csmc, fsmc, observer, plant" in result.output
+    assert "neither an .fmu file nor one of csmc, encoder, fsmc, observer, plant" in result.output

@@ -263,3 +263,28 @@ def test_every_component_binding_and_connection_is_in_the_ssd(all_fmus):
                 c.get("endConnector")) for c in root.iterfind(".//ssd:Connection", ns)}
     assert written == {(c.source_instance, c.source_variable, c.target_instance,
                         c.target_variable) for c in spec.connections}
+
+
+def test_an_ssp_with_the_encoder_runs_in_fmpy_as_on_flexlinks_jacobi_schedule(all_fmus,
+                                                                             tmp_path):
+    """``--sensor encoder``: the encoder is a component between plant and observer, and
+    fmpy's SSP master runs it as flexlink's Jacobi schedule does, bit for bit (the
+    quantised hub angle included)."""
+    import zipfile
+
+    from flexlink.export import simulate_jacobi, simulate_ssp_fmpy, write_ssp
+
+    spec = preset("fsmc", "true", 2, step=SSP_STEP, stop=0.25, sensor="encoder")
+    spec.instances["sensor"].parameters.update(counts_per_revolution=1024, noise_std=1e-4)
+    ssp = write_ssp(spec, all_fmus, tmp_path / "encoder.ssp")
+    with zipfile.ZipFile(ssp) as zf:
+        ssd = zf.read("SystemStructure.ssd").decode()
+        assert "resources/FlexlinkEncoder.fmu" in zf.namelist()
+    assert 'name="sensor"' in ssd and '<ssv:Integer value="1024" />' in ssd
+    assert ('startElement="sensor" startConnector="theta_measured" endElement="observer" '
+            'endConnector="theta"') in ssd
+    got = simulate_ssp_fmpy(ssp, SSP_STEP, 0.25)
+    want = simulate_jacobi(spec, all_fmus, initial_exchange=False)
+    measured = got.column("sensor.theta_measured")
+    assert np.ptp(measured) > 5 * 2 * np.pi / 1024  # the link moved by counts
+    _assert_close(got, want, want.columns, (slice(None), slice(1, None)), 0.0)

@@ -117,8 +117,8 @@ def _parameter_set(master: str, step: float, force: bool, problems: list[str]):
 def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None = None, *,
                  master: str = "jacobi", force: bool = False,
                  reference_stop: float | None = None) -> dict[str, Path]:
-    """Write the four FMUs, the SSP of ``scenario`` for ``master``, the reference runs,
-    a README and the manifest.
+    """Write flexlink's FMUs (every one of ``FMU_SPECS``), the SSP of ``scenario`` for
+    ``master``, the reference runs, a README and the manifest.
 
     Parameters
     ----------

@@ -60,7 +60,7 @@ __all__ = [
 REFERENCE_REL_TOL = 1e-6
 
 #: The closed loop whose recorded signals drive each controller and the observer.
-_LOOP_OF = {"csmc": "csmc", "fsmc": "fsmc", "observer": "fsmc"}
+_LOOP_OF = {"csmc": "csmc", "fsmc": "fsmc", "observer": "fsmc", "encoder": "fsmc"}
 #: Where each input of a controller or observer comes from in that loop.
 _INPUT_SOURCES = {
     "csmc": {"theta": "plant.theta", "q1": "plant.q1", "theta_dot": "plant.theta_dot",
@@ -68,6 +68,7 @@ _INPUT_SOURCES = {
     "fsmc": {"theta": "plant.theta", "q1": "plant.q1", "theta_dot": "plant.theta_dot",
              "q1_dot": "plant.q1_dot"},
     "observer": {"theta": "plant.theta", "tau": "controller.tau"},
+    "encoder": {"theta": "plant.theta"},
 }
 
 
@@ -186,7 +187,8 @@ def reference_inputs(
         :func:`flexlink.profiles.paper_like_torque`; a controller gets the true
         states of the plant in the closed loop with that controller (preset
         ``states="true"``, two modes, flexlink's Gauss-Seidel master); the observer
-        gets ``theta`` and ``tau`` of the FSMC loop on true states.
+        gets ``theta`` and ``tau`` of the FSMC loop on true states, the encoder
+        that ``theta``.
     """
     if key == "plant":
         from flexlink.orchestrator.timegrid import communication_points

@@ -42,6 +42,10 @@ CASES = {
     "observer": (({}, lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t)]),
                  ({"theta_hat_start": 0.0, "flex_pole_re": -200.0},
                   lambda t: [-0.05 * math.sin(8 * t), -1.0 * math.cos(3 * t)])),
+    # B's hidden state is the noise's sample index and the delayed acquisition
+    "encoder": (({}, lambda t: [1.2 * math.sin(3 * t)]),
+                ({"counts_per_revolution": 1024, "noise_std": 1e-3, "seed": 9, "delay_steps": 1},
+                 lambda t: [-0.8 * math.sin(5 * t)])),
 }
 
 

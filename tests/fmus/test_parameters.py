@@ -75,6 +75,11 @@ def test_every_real_parameter_bounded_where_physics_bounds_it(descriptions):
      {"kind": "'luenberger' and 'sliding-mode'", "kbar": "'published' and 'placed'",
       "flex_pole_re": "negative real part", "rigid_pole_1": "negative real part",
       "communication_step": "must be > 0", "q1_hat_start": "must be in [-1, 1]"}),
+    ("encoder", {"counts_per_revolution": -1, "noise_std": -0.5, "seed": -3, "bias": 4.0,
+                 "delay_steps": 2},
+     {"counts_per_revolution": "or 0 for no quantisation", "noise_std": "a standard deviation",
+      "seed": "must be in [0, 2147483647]", "bias": "must be in [-3.14159",
+      "delay_steps": "must be in [0, 1]"}),
 ])
 def test_every_problem_is_found_from_the_model_description_alone(descriptions, key, values,
                                                                    expected):

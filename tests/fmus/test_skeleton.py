@@ -179,6 +179,8 @@ def _inputs_of(key: str):
         return lambda t: [paper_like_torque(t)]
     if key == "observer":
         return lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t)]
+    if key == "encoder":
+        return lambda t: [0.2 * math.sin(5 * t)]
     return lambda t: [0.2 * math.sin(5 * t), 1e-3 * math.sin(30 * t), math.cos(5 * t),
                       0.03 * math.cos(30 * t)]
 
@@ -186,7 +188,8 @@ def _inputs_of(key: str):
 #: A first run with other parameters than the run that is compared.
 OTHER = {"plant": {"n_modes": 1, "payload_mass": 2.0, "theta_start": 0.3},
          "csmc": {"theta_d": 1.0, "eta": 3.0}, "fsmc": {"theta_d": 1.2, "v2_enabled": True},
-         "observer": {"theta_hat_start": 0.0, "flex_pole_re": -200.0}}
+         "observer": {"theta_hat_start": 0.0, "flex_pole_re": -200.0},
+         "encoder": {"counts_per_revolution": 64, "noise_std": 1e-3, "seed": 5}}
 N = 60
 
 

@@ -7,6 +7,7 @@ import copy
 import pytest
 from flexlink.orchestrator.errors import AlgebraicLoopError, ConfigError
 from flexlink.orchestrator.system import (
+    apply_parameter,
     load_system,
     parse_parameter_override,
     parse_system,
@@ -59,8 +60,52 @@ def test_preset_wiring_follows_closed_loop_notes():
     assert ("plant.q1", "controller.q1") in true_states
 
 
+#: The preset of the paper's loop as it was before sensors existed (the connections in
+#: closed-loop.md): ``--sensor ideal`` must give exactly this system.
+_WITHOUT_SENSOR = {
+    "experiment": {"step": 1e-3, "stop": 5.0},
+    "instances": {"plant": {"fmu": "plant", "parameters": {"n_modes": 2}},
+                  "observer": {"fmu": "observer", "parameters": {}},
+                  "controller": {"fmu": "fsmc", "parameters": {}}},
+    "connections": [{"from": a, "to": b} for a, b in (
+        ("plant.theta", "observer.theta"), ("controller.tau", "observer.tau"),
+        ("controller.tau", "plant.tau"), ("observer.theta_hat", "controller.theta"),
+        ("observer.q1_hat", "controller.q1"), ("observer.theta_dot_hat", "controller.theta_dot"),
+        ("observer.q1_dot_hat", "controller.q1_dot"))],
+}
+
+
+def test_the_ideal_sensor_is_the_system_without_a_sensor():
+    assert preset().to_dict() == _WITHOUT_SENSOR
+    assert preset(sensor="ideal").to_toml() == parse_system(_WITHOUT_SENSOR).to_toml()
+
+
+@pytest.mark.parametrize("states", ["observer", "true"])
+def test_the_encoder_sits_between_the_plant_and_the_observer(descriptions, states):
+    spec = preset("csmc", states, 1, sensor="encoder")
+    assert list(spec.instances) == ["plant", "sensor", "observer", "controller"]
+    assert spec.instances["sensor"].fmu == "encoder"
+    pairs = {(c.source, c.target) for c in spec.connections}
+    assert {("plant.theta", "sensor.theta"), ("sensor.theta_measured", "observer.theta")} <= pairs
+    assert not any(t == "observer.theta" and s != "sensor.theta_measured" for s, t in pairs)
+    # a controller on true states still reads the plant; everything else as without it
+    assert (("plant.theta", "controller.theta") in pairs) == (states == "true")
+    ideal = {(c.source, c.target) for c in preset("csmc", states, 1).connections}
+    assert pairs - {("plant.theta", "sensor.theta"), ("sensor.theta_measured",
+                                                     "observer.theta")} == ideal - {
+        ("plant.theta", "observer.theta")}
+    check_system(spec, descriptions)
+    assert evaluation_order(spec, descriptions)[:3] == ["plant", "sensor", "observer"]
+
+
+def test_a_parameter_of_an_absent_sensor_says_how_to_place_one():
+    with pytest.raises(ConfigError, match=r"unknown instance 'sensor'.*--sensor encoder"):
+        apply_parameter(preset(), "sensor", "noise_std", 1e-3)
+
+
 @pytest.mark.parametrize(("args", "fragment"), [
     (("pid", "observer", 2), "controller = 'pid'"),
+    (("csmc", "true", 2, 1e-3, 5.0, "resolver"), "sensor = 'resolver'"),
     (("csmc", "guess", 2), "states = 'guess'"),
     (("csmc", "true", 3), "plant_modes = 3"),
 ])

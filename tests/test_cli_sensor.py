@@ -1,0 +1,114 @@
+"""``flexlink cosim run --sensor``: the ideal sensor changes nothing, the encoder is placed
+between plant and observer with its parameters through ``--param sensor.NAME=VALUE``."""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from flexlink.cli import main
+
+from .orchestrator.test_system import _WITHOUT_SENSOR
+
+
+@pytest.fixture(scope="module")
+def runner(fmu_cache):
+    os.environ["FLEXLINK_CACHE"] = str(fmu_cache)
+    return CliRunner()
+
+
+def _run(runner, out, *args):
+    result = runner.invoke(main, ["cosim", "run", "--out", str(out), "--rerun", "off", *args])
+    return result
+
+
+def _columns(path) -> dict[str, np.ndarray]:
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    data = np.array(rows[1:], dtype=float)
+    return {name: data[:, i] for i, name in enumerate(rows[0])}
+
+
+@pytest.fixture(scope="module")
+def ideal_run(runner, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ideal") / "run"
+    result = _run(runner, out, "--sensor", "ideal")
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_an_ideal_sensor_run_is_the_run_of_the_system_without_a_sensor(runner, ideal_run,
+                                                                      tmp_path):
+    """The default job, byte for byte: --sensor ideal, no --sensor, and the closed loop
+    written out by hand as it was before sensors existed."""
+    from flexlink.orchestrator.system import parse_system
+
+    plain = tmp_path / "plain"
+    assert _run(runner, plain).exit_code == 0
+    by_hand = tmp_path / "system.toml"
+    by_hand.write_text(parse_system(_WITHOUT_SENSOR).to_toml())
+    from_file = tmp_path / "from-file"
+    result = _run(runner, from_file, "--config", str(by_hand))
+    assert result.exit_code == 0, result.output
+    want = (ideal_run / "results.csv").read_bytes()
+    assert (plain / "results.csv").read_bytes() == want
+    assert (from_file / "results.csv").read_bytes() == want
+    assert (plain / "config.toml").read_text() == (ideal_run / "config.toml").read_text()
+    assert "sensor" not in (ideal_run / "config.toml").read_text()
+
+
+def test_an_encoder_without_counts_noise_bias_or_delay_is_transparent(runner, ideal_run,
+                                                                     tmp_path):
+    out = tmp_path / "transparent"
+    result = _run(runner, out, "--sensor", "encoder",
+                  "--param", "sensor.counts_per_revolution=0")
+    assert result.exit_code == 0, result.output
+    got, want = _columns(out / "results.csv"), _columns(ideal_run / "results.csv")
+    assert set(got) - set(want) == {"sensor.theta_measured"}
+    np.testing.assert_array_equal(got["sensor.theta_measured"], got["plant.theta"])
+    for name in want:  # every signal of the loop, bit for bit
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+def test_the_encoder_measures_whole_counts_and_the_loop_still_settles(runner, tmp_path):
+    out = tmp_path / "coarse"
+    result = _run(runner, out, "--sensor", "encoder", "--stop", "3",
+                  "--param", "sensor.counts_per_revolution=1024", "--json")
+    assert result.exit_code == 0, result.output
+    signals = _columns(out / "results.csv")
+    q = 2 * np.pi / 1024
+    measured, theta = signals["sensor.theta_measured"], signals["plant.theta"]
+    np.testing.assert_array_equal(measured, np.round(measured / q) * q)
+    assert np.max(np.abs(measured - theta)) <= q / 2 * (1 + 1e-12)
+    assert 'fmu = "encoder"' in (out / "config.toml").read_text()
+    assert "counts_per_revolution = 1024" in (out / "config.toml").read_text()
+
+
+@pytest.mark.parametrize(("args", "fragments"), [
+    (["--param", "sensor.noise_std=1e-3"],
+     ["unknown instance 'sensor'", "--sensor encoder places one"]),
+    (["--sensor", "encoder", "--param", "sensor.counts_per_revolution=-1",
+      "--param", "sensor.noise_std=-0.1"],
+     ["sensor.counts_per_revolution = -1: must be a positive number of counts",
+      "sensor.noise_std = -0.1: must be >= 0 (a standard deviation)"]),
+    (["--sensor", "resolver"], ["'resolver' is not one of 'ideal', 'encoder'"]),
+])
+def test_bad_sensor_options_are_refused_before_anything_runs(runner, tmp_path, args,
+                                                              fragments):
+    out = tmp_path / "never"
+    result = _run(runner, out, *args)
+    assert result.exit_code == 2, result.output
+    for fragment in fragments:
+        assert fragment in result.output
+    assert not out.exists()
+
+
+def test_a_config_file_is_not_combined_with_sensor(runner, ideal_run, tmp_path):
+    result = _run(runner, tmp_path / "x", "--config", str(ideal_run / "config.toml"),
+                  "--sensor", "encoder")
+    assert result.exit_code == 2
+    assert "--plant-modes or --sensor" in result.output
