@@ -3,10 +3,11 @@
 It runs the very slave objects the FMUs wrap (so the same cores and the same
 parameter handling), calling their Python methods directly instead of going
 through fmpy, ctypes, pythonfmu's C runtime and the status shim. The evaluation
-order is written out by hand from ``closed-loop.md`` (plant, then observer,
-then controller; then every instance steps with its inputs held), independently
-of the master's dependency analysis. The co-simulation must agree with it to
-1e-9 at every communication point, and it is the speed baseline of the master.
+order is written out by hand from ``closed-loop.md`` (plant, then the sensor if
+there is one, then observer, then controller; then every instance steps with its
+inputs held), independently of the master's dependency analysis. The
+co-simulation must agree with it to 1e-9 at every communication point, and it is
+the speed baseline of the master.
 """
 
 from __future__ import annotations
@@ -22,12 +23,14 @@ from .system import CONTROLLERS, SystemSpec
 
 __all__ = ["run_reference"]
 
-_ORDER = ("plant", "observer", "controller")
+_ORDER = ("plant", "sensor", "observer", "controller")
 
 
 def _role(fmu: str) -> str | None:
     if fmu in ("plant", "observer"):
         return fmu
+    if fmu == "encoder":
+        return "sensor"
     return "controller" if fmu in CONTROLLERS else None
 
 
@@ -69,20 +72,20 @@ class _Direct:
 
 
 def run_reference(spec: SystemSpec) -> RunResult:
-    """Run a plant/observer/controller system (a preset or the same wiring).
+    """Run a plant/(sensor/)observer/controller system (a preset or the same wiring).
 
     Raises
     ------
     ConfigError
-        If the system is not made of (at most) one plant, one observer and one
-        controller.
+        If the system is not made of (at most) one plant, one encoder, one
+        observer and one controller.
     """
     roles: dict[str, str] = {}
     for name, inst in spec.instances.items():
         role = _role(inst.fmu)
         if role is None or role in roles:
             raise ConfigError(f"instances.{name}: the reference runner only runs one plant, "
-                              "one observer and one controller")
+                              "one encoder, one observer and one controller")
         roles[role] = name
     order = [roles[r] for r in _ORDER if r in roles]
     started = clock.perf_counter()

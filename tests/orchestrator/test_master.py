@@ -23,6 +23,22 @@ def test_cosimulation_equals_reference_runner(all_fmus, step):
     np.testing.assert_allclose(cosim.values, reference.values, rtol=0, atol=1e-9)
 
 
+def test_cosimulation_with_an_encoder_equals_reference_runner(all_fmus):
+    """Plant -> sensor -> observer -> controller, quantised and noisy: bit for bit."""
+    spec = preset("csmc", "observer", 2, stop=0.5, sensor="encoder")
+    spec.instances["sensor"].parameters.update(counts_per_revolution=2048, noise_std=2e-4,
+                                               seed=3, delay_steps=1)
+    cosim = CoSimulation(spec, all_fmus).run()
+    reference = run_reference(spec)
+    assert cosim.complete and reference.complete
+    assert cosim.columns == reference.columns
+    assert cosim.columns.index("sensor.theta_measured") < cosim.columns.index(
+        "observer.theta_hat")
+    np.testing.assert_array_equal(cosim.values, reference.values)
+    measured = cosim.column("sensor.theta_measured")
+    assert np.abs(measured[1:] - cosim.column("plant.theta")[:-1]).max() < 2e-3
+
+
 def test_torque_uses_the_states_of_the_same_instant(all_fmus):
     """Gauss-Seidel: tau(t_k) = CSMC(x(t_k)); a Jacobi master would give CSMC(x(t_k-1))."""
     spec = preset("csmc", "true", 1, stop=0.5)

@@ -7,7 +7,13 @@ import math
 import numpy as np
 import pytest
 from flexlink.orchestrator.master import RunResult, communication_points, step_length
-from flexlink.orchestrator.metrics import settling_time, summarise
+from flexlink.orchestrator.metrics import (
+    REST_FROM,
+    RunningRms,
+    Summary,
+    settling_time,
+    summarise,
+)
 
 DT = 1e-3
 
@@ -193,3 +199,39 @@ def test_a_stop_time_just_past_a_point_gets_its_own_short_step():
     assert len(times) == 1002 and times[-2] == pytest.approx(1.0, abs=1e-15)
     assert times[-1] == 1.0 + 5e-7
     assert step_length(times, 1000, 1e-3) == pytest.approx(5e-7, rel=1e-6)
+
+
+# ------------------------------------------------------------- at-rest RMS
+def test_running_rms_is_the_rms_after_its_start_whatever_the_blocks():
+    t = np.arange(5001) * 1e-3
+    y = 3.0 * np.sin(2 * np.pi * 50.0 * t) + np.where(t > 3.5, 0.0, 100.0)
+    whole = RunningRms(3.5)
+    whole.update(t, y)
+    blocks = RunningRms(3.5)
+    for start in range(0, len(t), 333):
+        blocks.update(t[start:start + 333], y[start:start + 333])
+    # a sine over whole periods: amplitude / sqrt(2); the large values before 3.5 s excluded
+    assert whole.value == pytest.approx(3.0 / math.sqrt(2), rel=1e-3)
+    assert blocks.value == pytest.approx(whole.value, rel=1e-13)
+    assert RunningRms(10.0).value is None
+
+
+def test_summary_reports_torque_and_tip_rms_at_rest():
+    roles = {"plant": "p", "controller": "c"}
+    columns = ["p.theta", "p.tip_deflection", "c.tau"]
+    t = np.arange(4001) * 1e-3
+    tip = np.where(t > REST_FROM, 2e-4, 5e-3)
+    tau = np.where(t > REST_FROM, -7.0, 150.0)
+    values = np.column_stack([np.full_like(t, 1.0), tip, tau])
+    summary = Summary(roles, theta_d=1.0)
+    summary.start(columns)
+    summary.block(t[:3600], values[:3600])
+    summary.block(t[3600:], values[3600:])
+    metrics = summary.result()
+    assert metrics["rms_torque_at_rest"] == pytest.approx(7.0, rel=1e-14)
+    assert metrics["rms_tip_deflection_at_rest"] == pytest.approx(2e-4, rel=1e-14)
+    assert metrics["max_abs_torque"] == 150.0
+    short = Summary(roles, theta_d=1.0)
+    short.start(columns)
+    short.block(t[:3000], values[:3000])
+    assert short.result()["rms_torque_at_rest"] is None  # the run ended before rest
