@@ -167,6 +167,8 @@ _BASE_UNITS: dict[str, dict[str, int]] = {
     "J": {"kg": 1, "m": 2, "s": -2},
     "s": {"s": 1},
     "1/s": {"s": -1},
+    "rad2/s3": {"rad": 2, "s": -3},
+    "m2/s3": {"m": 2, "s": -3},
 }
 
 
@@ -319,12 +321,15 @@ def build_fmu(spec: FmuSpec, dest_dir: Path) -> Path:
 
 #: Parameter sets, besides the defaults, whose matrix exponentials an FMU ships
 #: (the plant: the paper's one-mode scenarios; the recording steps in Python. The
-#: controllers: their one-step prediction, which the Jacobi parameter set turns on).
+#: controllers: their one-step prediction, which the Jacobi parameter set turns on.
+#: The observer: its default kind and the Kalman kind's ZOH and process-noise
+#: exponentials, which do not depend on the noise densities).
 _EXPONENTIAL_RUNS: dict[str, tuple[dict, ...]] = {
     "plant": ({"use_compiled_kernel": False},
               {"use_compiled_kernel": False, "n_modes": 1}),
     "csmc": ({"predict_steps": 1},),
     "fsmc": ({"predict_steps": 1},),
+    "observer": ({}, {"kind": "kalman"}, {"kind": "kalman", "model_modes": 1}),
 }
 
 

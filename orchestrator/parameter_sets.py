@@ -31,7 +31,7 @@ from .errors import ConfigError
 from .system import SystemSpec
 
 __all__ = ["ParameterSet", "VALIDATED_SETS", "validated_set", "validated_steps",
-           "validated_steps_text", "bind_set"]
+           "validated_steps_text", "bind_set", "sensor_measurement_model"]
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,11 @@ VALIDATED_SETS: tuple[ParameterSet, ...] = (
     ParameterSet(
         "jacobi", 1e-3,
         {"observer": {"prediction_estimator": True, "flex_pole_re": -197.0,
-                      "flex_pole_im": 465.0, "rigid_pole_1": -400.0, "rigid_pole_2": -500.0},
+                      "flex_pole_im": 465.0, "rigid_pole_1": -400.0, "rigid_pole_2": -500.0,
+                      # chosen and validated before the observer had a start-up stage
+                      # (issue 15): its poles sit on a stripe of the start transient's
+                      # phase, so the set keeps running without one
+                      "startup_time": 0.0},
          "controller": {"predict_steps": 1}},
         "the paper's step; each component predicts over the step its Jacobi stage delays "
         "(no output feeds through, so the master adds no delay), observer poles "
@@ -78,7 +82,11 @@ VALIDATED_SETS: tuple[ParameterSet, ...] = (
         "so the usable poles lie on narrow stripes (about +-5 rad/s); these sit on one, "
         "with the largest linear margin of the stripe points found (second elastic mode "
         "decaying at 20 /s or more in both phases). Its poles destabilise Gauss-Seidel "
-        "(tests/test_analysis.py)."),
+        "(tests/test_analysis.py). Validated against the Gauss-Seidel loop of the "
+        "observer's defaults before issue 15 (no start-up stage, poles -175 +- 303j, -250, "
+        "-300); issue 15's defaults lowered the Gauss-Seidel observer loop's peaks to at "
+        "most 1.12x the true-state loop's, and this set's are up to 1.94x those (with the "
+        "start-up stage: 1.19x): a re-tune with the start-up stage is open."),
 )
 
 
@@ -101,9 +109,36 @@ def validated_set(master: str, step: float) -> ParameterSet | None:
     return None
 
 
+def sensor_measurement_model(spec: SystemSpec, roles: dict[str, str]) -> dict[str, float]:
+    """A Kalman observer's measurement model from the encoder that feeds it.
+
+    ``measurement_resolution`` (the encoder's count angle, ``2 pi / counts``, 0 without
+    counts) and ``measurement_noise_std`` (its ``noise_std``), from the sensor's
+    parameters or its FMU's defaults; empty unless the system has a sensor and an
+    observer of ``kind = "kalman"`` (or a sensor value of the wrong type: the system
+    check reports it).
+    """
+    if "sensor" not in roles or "observer" not in roles:
+        return {}
+    if spec.instances[roles["observer"]].parameters.get("kind") != "kalman":
+        return {}
+    from ..fmus.encoder.core import resolution
+    from ..fmus.encoder.slave import VARIABLES as ENCODER_VARIABLES
+
+    given = {v.name: v.start for v in ENCODER_VARIABLES if v.causality == "parameter"}
+    given.update(spec.instances[roles["sensor"]].parameters)
+    counts, noise = given["counts_per_revolution"], given["noise_std"]
+    if (not isinstance(counts, int) or isinstance(counts, bool) or counts < 0
+            or not isinstance(noise, (int, float)) or isinstance(noise, bool)):
+        return {}
+    return {"measurement_resolution": resolution(counts), "measurement_noise_std": float(noise)}
+
+
 def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSet | None) -> None:
-    """Set the set's parameters on the instances that play each role, and the observer's
-    ``communication_step`` to the experiment's step (its gain at the start).
+    """Set the set's parameters on the instances that play each role, the observer's
+    ``communication_step`` to the experiment's step (its gain at the start) and, for a
+    Kalman observer behind an encoder, its measurement model from the encoder's
+    parameters (:func:`sensor_measurement_model`).
 
     Parameters already given in ``spec`` win over the set (a user's explicit choice).
 
@@ -115,6 +150,7 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
     wanted: dict[str, dict[str, Any]] = {}
     if "observer" in roles:
         wanted.setdefault("observer", {})["communication_step"] = spec.step
+        wanted["observer"].update(sensor_measurement_model(spec, roles))
     if parameter_set is not None:
         for role, values in parameter_set.parameters.items():
             if role not in roles:

@@ -300,8 +300,9 @@ def test_a_run_leaves_nothing_in_the_temp_dir(fmu_cache, tmp_path):
 
 def test_the_summary_is_strict_json_with_the_reason_for_missing_values(fmu_cache, tmp_path):
     out = tmp_path / "d"
+    # the hub starts beyond the (tiny, negative) set-point: an infinite overshoot in %
     proc = _cosim(fmu_cache, out, "--stop", "0.1", "--theta-d", "-1e-310", "--json",
-                  "--rerun", "off")
+                  "--param", "plant.theta_start=-0.001", "--rerun", "off")
     assert proc.returncode in (0, 2), proc.stderr
     if proc.returncode == 2:  # a set-point the controller refuses, named
         assert "theta_d" in proc.stderr and "Traceback" not in proc.stderr

@@ -17,19 +17,38 @@ places both forms. ``L`` places
 the eigenvalues of ``(I - L C) Ad`` at ``z = exp(s h)`` for continuous-time poles
 ``s`` given as parameters; it is recomputed (and cached) for every step size met.
 
-The default poles ``s = -175 +- 303j`` (flexible pair, about 350 rad/s with
-damping ratio 0.5) and ``-250, -300`` (rigid pair) sit in a narrow window
-(model-facts.md, Observer), checked in the nonlinear closed loop:
+Start-up stage
+--------------
+Until the controller switches on (``t_on``, 0.02 s) the plant is at rest and the
+torque is zero, so nothing excites the unmodelled second mode and the estimate
+may converge as fast as the model allows: the first corrections (samples before
+``startup_time``) use the gain of the fast *start-up poles* ``STARTUP_POLES``
+(``-600 +- 300j, -700, -800``), the later ones the robust gain; the estimate
+is handed over as it stands. From the paper's initial estimate the error is
+down to about 6e-5 m in ``q1`` at 0.02 s (instead of a kick of the estimate's
+transient at the switch-on, which the old defaults turned into peaks up to 2.1x
+those of the true-state loop).
 
-* slower poles leave an estimation error when the controller switches on at
-  0.02 s; the controllers' equivalent control feeds ``q1_hat`` back with about
-  41 kN m per unit ``q1``, which turns that error into a torque kick that
-  makes the loop diverge;
-* faster poles destabilise the two-mode plant through spillover onto its
-  second mode (hub-free 1665 rad/s), which the one-mode design model lacks.
+Robust poles
+------------
+With the start-up stage the pole window is no longer narrow towards slow poles:
+the "slower poles diverge" of model-facts.md was the switch-on kick (measured on
+the four loops from the paper's initial estimate: peak ratios 1.22 with the old
+poles ``-175 +- 303j, -250, -300``, 1.13 at ``-210 +- 214j``, 1.05 at ``-140 +-
+143j, -200, -250``; ``-70 +- 71j, -100, -150`` still diverges). Faster poles
+still destabilise the two-mode plant through spillover onto its second mode
+(hub-free 1665 rad/s), which the one-mode design model lacks. Slower poles cost
+noise: the estimate's noise reaches the torque through the equivalent control's
+41 kN m per unit ``q1``, and the closed loop amplifies it more the slower the
+observer (white measurement noise 1e-3 rad: torque RMS at rest 35, 48, 74 N m for
+those three sets). The defaults ``DEFAULT_POLES``: the flexible pair at
+``-196 +- 200j`` (280 rad/s, damping ratio 0.7), the rigid pair at -250 and
+-300 rad/s: peaks at most 1.12x the true-state loop's, noise 1.45x the old poles'.
 
-Outside the window the observer alone is still a stable linear filter on the
-design model; it is the loop that fails.
+The remaining ~12 % is the nominal model itself (eq. 10 and 28 perturb the
+coupling coefficients by 2-3 %): the same observer on the exact one-mode model
+brings every ratio to 0.98-1.00 (the ``kalman`` kind is designed on the
+test-bed model, :mod:`.kalman`).
 """
 
 from __future__ import annotations
@@ -39,10 +58,15 @@ import numpy as np
 from ...nominal import DesignModel, ZohPredictor
 from .design import C_THETA, check_poles, place_current_estimator
 
-__all__ = ["LuenbergerCore", "DEFAULT_POLES"]
+__all__ = ["LuenbergerCore", "DEFAULT_POLES", "STARTUP_POLES", "LEGACY_POLES"]
 
-#: Default continuous-time poles [rad/s] of the estimation error.
-DEFAULT_POLES = (complex(-175.0, 303.0), complex(-175.0, -303.0), -250.0, -300.0)
+#: Default continuous-time poles [rad/s] of the estimation error (robust stage).
+DEFAULT_POLES = (complex(-196.0, 200.0), complex(-196.0, -200.0), -250.0, -300.0)
+#: Default poles [rad/s] of the start-up stage (before the controller switches on).
+STARTUP_POLES = (complex(-600.0, 300.0), complex(-600.0, -300.0), -700.0, -800.0)
+#: The robust poles before the start-up stage existed (``startup_time = 0`` and these
+#: reproduce those runs bit for bit).
+LEGACY_POLES = (complex(-175.0, 303.0), complex(-175.0, -303.0), -250.0, -300.0)
 
 
 class LuenbergerCore:
@@ -57,19 +81,28 @@ class LuenbergerCore:
         first measurement (the prior ``xbar_0``; the estimate at the start time
         is corrected with the measurement at the start time like every other).
     design : DesignModel, optional
+    startup_poles : sequence of complex, optional
+        Poles of the start-up stage: the gain of a correction made with
+        ``startup=True`` (see :meth:`start`, :meth:`predict`). Without them the
+        start-up stage uses the robust poles.
     """
 
     def __init__(self, poles=DEFAULT_POLES, initial_estimate=(0.1, 0.004, 0.2, 0.5),
-                 design: DesignModel | None = None) -> None:
+                 design: DesignModel | None = None, startup_poles=None) -> None:
         self.poles = check_poles(poles, "luenberger poles")
         if len(self.poles) != 4:
             raise ValueError(f"luenberger poles: need 4, got {len(self.poles)}")
+        self.startup_poles = self.poles if startup_poles is None else check_poles(
+            startup_poles, "luenberger start-up poles")
+        if len(self.startup_poles) != 4:
+            raise ValueError(f"luenberger start-up poles: need 4, got {len(self.startup_poles)}")
         self.model = ZohPredictor(design)
         self.a, self.b = self.model.a, self.model.b
         x0 = np.asarray(initial_estimate, dtype=float)
         if x0.shape != (4,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"initial estimate = {initial_estimate!r}: need 4 finite numbers")
         self._cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._startup_gains: dict[float, np.ndarray] = {}
         self.prior = x0.copy()
         self.estimate = x0.copy()
         self.innovation = 0.0
@@ -84,9 +117,21 @@ class LuenbergerCore:
             found = self._cache[h] = (ad, bd, gain)
         return found
 
-    def start(self, h: float) -> None:
-        """Fix the gain used for the first correction (the first step size)."""
-        self._gain = self.matrices(h)[2]
+    def startup_gain(self, h: float) -> np.ndarray:
+        """``L`` of the start-up poles for the step ``h`` (computed once per step size)."""
+        found = self._startup_gains.get(h)
+        if found is None:
+            ad = self.matrices(h)[0]
+            found = self._startup_gains[h] = place_current_estimator(ad, self.startup_poles, h)
+        return found
+
+    def _gain_for(self, h: float, startup: bool) -> np.ndarray:
+        return self.startup_gain(h) if startup else self.matrices(h)[2]
+
+    def start(self, h: float, startup: bool = False) -> None:
+        """Fix the gain used for the first correction (the first step size); ``startup``:
+        that of the start-up poles."""
+        self._gain = self._gain_for(h, startup)
 
     def correct(self, theta: float) -> np.ndarray:
         """Correct the stored prediction with the measurement ``theta`` at the same time."""
@@ -96,11 +141,12 @@ class LuenbergerCore:
         self.estimate = self.prior + self._gain * self.innovation
         return self.estimate
 
-    def predict(self, tau: float, h: float) -> np.ndarray:
-        """Predict ``h`` ahead from the current estimate with ``tau`` held."""
+    def predict(self, tau: float, h: float, startup: bool = False) -> np.ndarray:
+        """Predict ``h`` ahead from the current estimate with ``tau`` held; the next
+        correction uses the start-up gain if ``startup``, else the robust one."""
         ad, bd, gain = self.matrices(h)
         self.prior = ad @ self.estimate + bd * tau
-        self._gain = gain
+        self._gain = self.startup_gain(h) if startup else gain
         return self.prior
 
     def error_matrix(self, h: float) -> np.ndarray:

@@ -2,13 +2,25 @@
 
 (``q1`` is the first modal coordinate, the paper's q21.)
 
-Two kinds (parameter ``kind``):
+Three kinds (parameter ``kind``):
 
 * ``luenberger`` (default): sampled-data current estimator on the one-mode
   nominal model (:mod:`.luenberger`); poles ``flex_pole_re +- j flex_pole_im``,
   ``rigid_pole_1``, ``rigid_pole_2`` [rad/s].
+* ``kalman``: steady-state Kalman current estimator on the test-bed model (the
+  link itself, ``model_modes`` elastic modes; :mod:`.kalman`), measurement noise
+  from the sensor (``measurement_resolution``, ``measurement_noise_std``, a
+  ``measurement_noise_floor``), process noise ``process_noise_hub`` and
+  ``process_noise_modal``. It publishes the same four estimates.
 * ``sliding-mode``: the paper's observer, eq. 29-30 and 37-39 (:mod:`.sliding`),
   integrated with ``internal_step``.
+
+Start-up stage (``luenberger`` and ``kalman``): corrections at sample times before
+``startup_time`` (default 0.02 s, the controllers' ``t_on``: the plant is at rest
+and nothing drives it) use the stage's own gain: the Luenberger kind that of the
+``startup_*_pole*`` poles, the Kalman kind that of the time-varying Kalman filter
+from the prior covariance ``startup_std_*``; later ones the robust gain. The
+estimate is handed over as it stands. ``startup_time = 0``: no start-up stage.
 
 Timing (current-estimator form): the outputs at ``t_k`` use ``theta`` at ``t_k``
 (after setting ``theta`` they follow it, no ``doStep`` needed) and ``tau`` only
@@ -39,10 +51,12 @@ coordinate is a 2 m tip deflection). The outputs keep their last finite values.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from typing import Any
 
+from ...physics import LinkModel, LinkParameters
 from ..skeleton import (
     FmuError,
     ParameterProblem,
@@ -51,7 +65,8 @@ from ..skeleton import (
     strictly_above,
     strictly_below,
 )
-from .luenberger import LuenbergerCore
+from .kalman import KalmanCore, measurement_variance
+from .luenberger import DEFAULT_POLES, STARTUP_POLES, LuenbergerCore
 from .sliding import KBARS, SlidingModeCore, SwitchingBounds
 
 __all__ = ["FlexlinkObserver", "VARIABLES", "DIVERGENCE_BOUND", "ESTIMATE_NAMES", "KINDS",
@@ -66,11 +81,18 @@ ESTIMATE_NAMES = ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")
 DIVERGENCE_BOUND = (100.0, 1.0, 1.0e3, 1.0e3)
 
 #: Values of the ``kind`` parameter.
-KINDS = ("luenberger", "sliding-mode")
+KINDS = ("luenberger", "kalman", "sliding-mode")
 
 #: Error poles [1/s]: each < 0 (the validator), the flexible pair's real part too.
 _POLES = ("flex_pole_re", "rigid_pole_1", "rigid_pole_2",
+          "startup_flex_pole_re", "startup_rigid_pole_1", "startup_rigid_pole_2",
           "smo_pole_1", "smo_pole_2", "smo_pole_3", "smo_pole_4")
+#: Kalman parameters that must be strictly positive (the validator).
+_POSITIVE = ("measurement_noise_floor", "process_noise_modal", "startup_std_theta",
+             "startup_std_q", "startup_std_theta_dot", "startup_std_q_dot")
+#: A sample at ``t`` is in the start-up stage if ``t < startup_time - _TIME_TOL``: the
+#: same partition of sample times as the controllers' switch-on (``t >= t_on - tol``).
+_TIME_TOL = 1e-9
 _B_THETA, _B_Q1, _B_THETA_DOT, _B_Q1_DOT = DIVERGENCE_BOUND
 
 VARIABLES = (
@@ -87,8 +109,8 @@ VARIABLES = (
     Variable("innovation", "output", 0.0, "Measured minus predicted hub angle", "rad",
              depends_on=_FEEDTHROUGH),
     Variable("kind", "parameter", "luenberger",
-             "Observer kind: 'luenberger' (default) or 'sliding-mode' (the paper's)",
-             type="String"),
+             "Observer kind: 'luenberger' (default), 'kalman' (on the test-bed model) or "
+             "'sliding-mode' (the paper's)", type="String"),
     # A prior estimate beyond the divergence bound would be an error at once.
     Variable("theta_hat_start", "parameter", 0.1, "Prior estimate of theta at the start", "rad",
              min=-_B_THETA, max=_B_THETA),
@@ -98,23 +120,64 @@ VARIABLES = (
              min=-_B_THETA_DOT, max=_B_THETA_DOT),
     Variable("q1_dot_hat_start", "parameter", 0.5, "Prior estimate of q1_dot", "m/s",
              min=-_B_Q1_DOT, max=_B_Q1_DOT),
-    Variable("flex_pole_re", "parameter", -175.0,
+    Variable("flex_pole_re", "parameter", DEFAULT_POLES[0].real,
              "Luenberger: real part of the flexible error pole pair (< 0)", "1/s", max=0.0),
-    Variable("flex_pole_im", "parameter", 303.0,
+    Variable("flex_pole_im", "parameter", DEFAULT_POLES[0].imag,
              "Luenberger: imaginary part of the flexible pair (0: a double real pole)", "1/s",
              min=0.0),
-    Variable("rigid_pole_1", "parameter", -250.0, "Luenberger: first rigid error pole (< 0)",
-             "1/s", max=0.0),
-    Variable("rigid_pole_2", "parameter", -300.0, "Luenberger: second rigid error pole (< 0)",
-             "1/s", max=0.0),
+    Variable("rigid_pole_1", "parameter", DEFAULT_POLES[2].real,
+             "Luenberger: first rigid error pole (< 0)", "1/s", max=0.0),
+    Variable("rigid_pole_2", "parameter", DEFAULT_POLES[3].real,
+             "Luenberger: second rigid error pole (< 0)", "1/s", max=0.0),
+    Variable("startup_time", "parameter", 0.02,
+             "Luenberger and Kalman: corrections before this time (the controller's t_on) "
+             "use the start-up stage's gain; 0: no start-up stage", "s", min=0.0),
+    Variable("startup_flex_pole_re", "parameter", STARTUP_POLES[0].real,
+             "Luenberger start-up stage: real part of the flexible pole pair (< 0)", "1/s",
+             max=0.0),
+    Variable("startup_flex_pole_im", "parameter", STARTUP_POLES[0].imag,
+             "Luenberger start-up stage: imaginary part of the flexible pair", "1/s", min=0.0),
+    Variable("startup_rigid_pole_1", "parameter", STARTUP_POLES[2].real,
+             "Luenberger start-up stage: first rigid pole (< 0)", "1/s", max=0.0),
+    Variable("startup_rigid_pole_2", "parameter", STARTUP_POLES[3].real,
+             "Luenberger start-up stage: second rigid pole (< 0)", "1/s", max=0.0),
+    Variable("model_modes", "parameter", 2,
+             "Kalman: elastic modes of the test-bed model (the link, linearised at rest)",
+             type="Integer", min=1, max=2),
+    Variable("measurement_resolution", "parameter", 0.0,
+             "Kalman: the sensor's count angle q, 2 pi / counts (0: none); variance q^2/12",
+             "rad", min=0.0, max=math.pi),
+    Variable("measurement_noise_std", "parameter", 0.0,
+             "Kalman: standard deviation of the sensor's noise", "rad", min=0.0, max=1.0),
+    Variable("measurement_noise_floor", "parameter", 1e-5,
+             "Kalman: innovation no sensor removes (the model's error), in the measurement "
+             "variance with the sensor's (> 0)", "rad", min=0.0, max=1.0),
+    Variable("process_noise_hub", "parameter", 9e-6,
+             "Kalman: spectral density of white hub-acceleration noise", "rad2/s3", min=0.0),
+    Variable("process_noise_modal", "parameter", 9e-6,
+             "Kalman: spectral density of white noise on each modal acceleration (> 0)",
+             "m2/s3", min=0.0),
+    Variable("startup_std_theta", "parameter", 0.1,
+             "Kalman start-up stage: standard deviation of the prior's theta error (> 0)",
+             "rad", min=0.0),
+    Variable("startup_std_q", "parameter", 0.01,
+             "Kalman start-up stage: standard deviation of each modal coordinate's prior "
+             "error (> 0)", "m", min=0.0),
+    Variable("startup_std_theta_dot", "parameter", 1.0,
+             "Kalman start-up stage: standard deviation of the prior's theta_dot error (> 0)",
+             "rad/s", min=0.0),
+    Variable("startup_std_q_dot", "parameter", 1.0,
+             "Kalman start-up stage: standard deviation of each modal rate's prior error "
+             "(> 0)", "m/s", min=0.0),
     # A sampled-data design: above the Nyquist step of its model's flexible mode
     # (hub-free, 398 rad/s: pi / 398 = 7.9 ms) the discrete model aliases it.
     Variable("communication_step", "parameter", 1e-3,
-             "Luenberger: step whose gain corrects the start estimate (> 0)", "s", min=0.0,
-             max=7.8e-3),
+             "Luenberger and Kalman: step whose gain corrects the start estimate (> 0)", "s",
+             min=0.0, max=7.8e-3),
     Variable("prediction_estimator", "parameter", False,
-             "Luenberger: publish the prediction for t_k+1 after doStep (theta_k corrects "
-             "the estimate when set) instead of the estimate corrected with theta at t_k",
+             "Luenberger and Kalman: publish the prediction for t_k+1 after doStep (theta_k "
+             "corrects the estimate when set) instead of the estimate corrected with theta "
+             "at t_k",
              type="Boolean"),
     Variable("kbar", "parameter", "published",
              "Sliding-mode: Luenberger part 'published' or 'placed' (at smo_pole_1..4)",
@@ -150,15 +213,39 @@ VARIABLES = (
 )
 
 
+@functools.lru_cache(maxsize=2)
+def _nyquist_step(model_modes: int) -> float:
+    """``pi / omega``: the step at which the model's fastest hub-free mode aliases to 0."""
+    return math.pi / float(LinkModel(LinkParameters(n_modes=model_modes))
+                           .free_hub_frequencies().max())
+
+
+def _choices(choices) -> str:
+    return "allowed are " + ", ".join(repr(c) for c in choices[:-1]) + f" and {choices[-1]!r}"
+
+
 def check_parameters(values: Mapping[str, Any]) -> list[ParameterProblem]:
-    """The observer's validator: the String choices, stable poles, strictly positive steps."""
-    problems = [ParameterProblem(name, values.get(name),
-                                 "allowed are " + " and ".join(repr(c) for c in choices))
+    """The observer's validator: the String choices, stable poles, strictly positive steps
+    and noises, and the Kalman kind's step below its model's Nyquist step."""
+    problems = [ParameterProblem(name, values.get(name), _choices(choices))
                 for name, choices in (("kind", KINDS), ("kbar", KBARS))
                 if values.get(name) not in choices]
     problems += strictly_below(values, _POLES, 0.0, "an error pole needs a negative real part")
-    return problems + strictly_above(values, ("communication_step", "e3_bound",
-                                              "internal_step"), 0.0)
+    problems += strictly_above(values, ("communication_step", "e3_bound", "internal_step"), 0.0)
+    problems += strictly_above(values, _POSITIVE, 0.0)
+    step, modes = values.get("communication_step"), values.get("model_modes")
+    if (values.get("kind") == "kalman" and modes in (1, 2) and isinstance(step, float)
+            and step >= _nyquist_step(modes)):
+        problems.append(ParameterProblem(
+            "communication_step", step,
+            f"must be < {_nyquist_step(modes):.4g} s for the kalman kind with model_modes = "
+            f"{modes} (the model's fastest elastic mode aliases at that step)"))
+    return problems
+
+
+def _pole_set(re: float, im: float, rigid_1: float, rigid_2: float) -> tuple:
+    re, im = float(re), float(im)
+    return (complex(re, im), complex(re, -im), float(rigid_1), float(rigid_2))
 
 
 class FlexlinkObserver(TableSlave):
@@ -167,21 +254,39 @@ class FlexlinkObserver(TableSlave):
     VARIABLES = VARIABLES
     description = (
         "State observer of the single flexible link from the hub angle: sampled-data "
-        "Luenberger current estimator (default) or the sliding-mode observer of "
-        "Chalhoub et al., J. Sound Vib. 291 (2006) 437-461, section 4"
+        "Luenberger current estimator (default) with a start-up stage, a Kalman current "
+        "estimator on the test-bed model, or the sliding-mode observer of Chalhoub et al., "
+        "J. Sound Vib. 291 (2006) 437-461, section 4"
     )
     check_parameters = staticmethod(check_parameters)
 
+    def _in_startup(self, t: float) -> bool:
+        return t < self.startup_time - _TIME_TOL
+
     def build_core(self) -> None:
         start = [float(getattr(self, n + "_start")) for n in ESTIMATE_NAMES]
-        self._predicting = self.kind == "luenberger" and bool(self.prediction_estimator)
+        self._predicting = self.kind != "sliding-mode" and bool(self.prediction_estimator)
+        self._full_state = self.kind == "kalman"  # publishes 4 of the model's states
         try:
             if self.kind == "luenberger":
-                re, im = float(self.flex_pole_re), float(self.flex_pole_im)
-                poles = (complex(re, im), complex(re, -im), float(self.rigid_pole_1),
-                         float(self.rigid_pole_2))
-                self.core = LuenbergerCore(poles, start)
-                self.core.start(float(self.communication_step))
+                self.core = LuenbergerCore(
+                    _pole_set(self.flex_pole_re, self.flex_pole_im, self.rigid_pole_1,
+                              self.rigid_pole_2), start,
+                    startup_poles=_pole_set(self.startup_flex_pole_re, self.startup_flex_pole_im,
+                                            self.startup_rigid_pole_1,
+                                            self.startup_rigid_pole_2))
+                self.core.start(float(self.communication_step), self._in_startup(self.time))
+            elif self.kind == "kalman":
+                self.core = KalmanCore(
+                    int(self.model_modes),
+                    measurement_variance(float(self.measurement_noise_floor),
+                                         float(self.measurement_resolution),
+                                         float(self.measurement_noise_std)),
+                    (float(self.process_noise_hub), float(self.process_noise_modal)),
+                    (float(self.startup_std_theta), float(self.startup_std_q),
+                     float(self.startup_std_theta_dot), float(self.startup_std_q_dot)),
+                    start)
+                self.core.start(float(self.communication_step), self._in_startup(self.time))
             else:
                 bounds = SwitchingBounds(self.eta_ob, self.e3_bound, self.e4_guess,
                                          self.df3_bound, self.df4_bound)
@@ -206,17 +311,19 @@ class FlexlinkObserver(TableSlave):
         """Correct the prediction at t_k with theta at t_k; publish the corrected
         estimate (current-estimator form) or the prediction itself (prediction form)."""
         core = self.core
-        estimate = core.correct(self.theta).tolist()  # plain floats on the hot path
+        estimate = core.correct(self.theta)
         if self._predicting:
-            estimate = core.prior.tolist()
+            estimate = core.prior
+        # plain floats on the hot path
+        estimate = core.published(estimate) if self._full_state else estimate.tolist()
         self._check_bound(estimate, self.time)
         self.theta_hat, self.q1_hat, self.theta_dot_hat, self.q1_dot_hat = estimate
         self.innovation = float(core.innovation)
 
     def step(self, current_time: float, step_size: float) -> None:
         core = self.core
-        if isinstance(core, LuenbergerCore):
-            core.predict(self.tau, step_size)  # checked once corrected
+        if isinstance(core, (LuenbergerCore, KalmanCore)):  # checked once corrected
+            core.predict(self.tau, step_size, self._in_startup(current_time + step_size))
         else:
             # The sliding-mode kind integrates the estimate itself: a divergence
             # is reported by the step that diverged.
@@ -225,6 +332,7 @@ class FlexlinkObserver(TableSlave):
 
     @staticmethod
     def _check_bound(estimate: list[float], t: float) -> None:
+        """The divergence guard (every kind): an estimate beyond its bound is an error."""
         th, q1, thd, q1d = estimate
         if (abs(th) <= _B_THETA and abs(q1) <= _B_Q1 and abs(thd) <= _B_THETA_DOT
                 and abs(q1d) <= _B_Q1_DOT):  # one unrolled test, also false for NaN

@@ -70,9 +70,9 @@ def test_every_real_parameter_bounded_where_physics_bounds_it(descriptions):
     ("fsmc", {"eta_c1": 2.0, "eta_small_c": 50.0, "alpha_zero_b": 5.0, "v2_window": 3},
      {"eta_c2": "strictly increasing (c2 is not above c1 = 2.0)", "eta_small_c": "overlap",
       "alpha_zero_c": "(-2.0, 5.0, 2.0): need a <= b <= c", "v2_window": "must be in [1, 2]"}),
-    ("observer", {"kind": "kalman", "kbar": "guessed", "flex_pole_re": 10.0,
+    ("observer", {"kind": "extended-kalman", "kbar": "guessed", "flex_pole_re": 10.0,
                   "rigid_pole_1": 0.0, "communication_step": 0.0, "q1_hat_start": 2.0},
-     {"kind": "'luenberger' and 'sliding-mode'", "kbar": "'published' and 'placed'",
+     {"kind": "'luenberger', 'kalman' and 'sliding-mode'", "kbar": "'published' and 'placed'",
       "flex_pole_re": "negative real part", "rigid_pole_1": "negative real part",
       "communication_step": "must be > 0", "q1_hat_start": "must be in [-1, 1]"}),
     ("encoder", {"counts_per_revolution": -1, "noise_std": -0.5, "seed": -3, "bias": 4.0,
@@ -134,11 +134,12 @@ def test_invalid_string_parameters_are_listed_by_the_fmu(all_fmus):
     inst = Instance(all_fmus["observer"], "bad")
     inst.slave.setupExperiment(startTime=0.0)
     inst.slave.enterInitializationMode()
-    inst.slave.setString([inst.vr["kind"], inst.vr["kbar"]], ["kalman", "guessed"])
+    inst.slave.setString([inst.vr["kind"], inst.vr["kbar"]], ["extended-kalman", "guessed"])
     inst.set(internal_step=-1.0)
     with pytest.raises(FMICallException):
         inst.slave.exitInitializationMode()
     text = inst.messages[-1][1]
-    assert "kind = 'kalman': allowed are 'luenberger' and 'sliding-mode'" in text
+    assert ("kind = 'extended-kalman': allowed are 'luenberger', 'kalman' and 'sliding-mode'"
+            in text)
     assert "kbar = 'guessed'" in text and "internal_step = -1.0: must be > 0" in text
     inst.slave.freeInstance()

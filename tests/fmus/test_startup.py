@@ -119,8 +119,9 @@ def test_shipped_exponentials_are_scipys(all_fmus, key):
         entries = list(_table_entries(z.read(name)))
     # plant: exp(A h/2) and the phi-functions of the 0.5 ms internal step, for two
     # modes and one; observer and controllers (their prediction): the zero-order hold
-    # of the design model at the 1 ms step
-    assert len(entries) == (4 if key == "plant" else 1)
+    # of the design model at the 1 ms step; the observer's Kalman kind, for a two- and
+    # a one-mode model: the zero-order hold and the two process-noise integrals
+    assert len(entries) == {"plant": 4, "observer": 7}.get(key, 1)
     for matrix, value in entries:
         assert np.abs(matrix).max() > 0.1
         np.testing.assert_array_equal(value, expm(matrix))

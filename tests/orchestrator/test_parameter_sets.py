@@ -9,8 +9,9 @@ states x one/two modes, 5 s), with the set bound by role (:func:`bind_set`), run
 
 and each run must: complete; settle (2 % band) within 2 % of flexlink's Gauss-Seidel
 run of the same loop at the same step with the FMUs' defaults (at 1 ms: the paper's
-loop); have max |tip deflection| and max |torque| within 15 % of it; end within 1e-3 rad
-of theta_d.
+loop; on the observer's estimates: with the observer's defaults before issue 15, which
+the sets were chosen against); have max |tip deflection| and max |torque| within 15 % of
+it; end within 1e-3 rad of theta_d.
 flexlink's Jacobi run equals libcosim's to 1e-9 of each signal's peak.
 
 The figures each set was chosen with are in its ``evidence``
@@ -23,6 +24,7 @@ import math
 
 import numpy as np
 import pytest
+from flexlink.fmus.observer.luenberger import LEGACY_POLES
 from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.metrics import summarise
@@ -36,6 +38,12 @@ PAPERS_STEP = 1e-3
 LOOPS = [(c, s, m) for c in CONTROLLERS for s in STATE_SOURCES for m in (1, 2)]
 HOSTS = ("flexlink", "libcosim", "fmpy")
 JACOBI_STEPS = validated_steps("jacobi")
+
+#: The observer of the Gauss-Seidel reference runs on the observer's estimates: the
+#: defaults before issue 15 (no start-up stage), which the Jacobi sets were chosen against.
+LEGACY_OBSERVER = {"startup_time": 0.0, "flex_pole_re": LEGACY_POLES[0].real,
+                   "flex_pole_im": LEGACY_POLES[0].imag, "rigid_pole_1": LEGACY_POLES[2].real,
+                   "rigid_pole_2": LEGACY_POLES[3].real}
 
 #: Asserted bands against the Gauss-Seidel run (issue 9).
 SETTLING_BAND = 0.02
@@ -57,7 +65,13 @@ class _Runs:
         if key not in self.cache:
             spec = preset(*loop, step=step, stop=STOP)
             parameter_set = validated_set("gauss-seidel", step)
-            if step == PAPERS_STEP and not parameter_set.parameters:
+            if loop[1] == "observer":
+                # the observer the Jacobi sets were validated against (issue 9), before
+                # issue 15's start-up stage and poles (see the set's evidence)
+                spec.instances["observer"].parameters.update(LEGACY_OBSERVER)
+                bind_set(spec, roles_of(spec), parameter_set)
+                result = CoSimulation(spec, self.fmus).run()
+            elif step == PAPERS_STEP and not parameter_set.parameters:
                 result = self.paper_loop_runs(*loop)  # the FMUs' defaults: shared
             else:
                 bind_set(spec, roles_of(spec), parameter_set)

@@ -142,7 +142,7 @@ def test_zero_counts_and_zero_noise_are_valid(encoder_fmu):
 
 def test_a_non_finite_angle_is_an_error(encoder_fmu):
     inst = Instance(encoder_fmu, "nan")
-    inst.initialise()
+    inst.initialize()
     with pytest.raises(FMICallException):
         inst.set(theta=math.nan)
     assert any("input theta = nan" in text for status, text in inst.messages if status == 3)

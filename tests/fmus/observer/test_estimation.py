@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from flexlink.fmus.observer.luenberger import LuenbergerCore
+from flexlink.fmus.observer.luenberger import STARTUP_POLES, LuenbergerCore
 from flexlink.fmus.observer.sliding import SlidingModeCore
 from flexlink.fmus.plant.core import PlantCore
 
@@ -48,12 +48,18 @@ def _run(observer, modes: int, steps: int) -> np.ndarray:
     return np.array(errors)
 
 
-def _luenberger(x0):
-    core = LuenbergerCore(initial_estimate=x0)
-    core.start(H)
+def _luenberger(x0, startup_until: float = 0.0):
+    """The core as the FMU drives it: the start-up poles for the samples before
+    ``startup_until``, the robust poles after."""
+    core = LuenbergerCore(initial_estimate=x0, startup_poles=STARTUP_POLES)
+    samples = [0]
+    core.start(H, startup=0.0 < startup_until)
 
     def call(theta, tau):
-        return core.correct(theta) if tau is None else core.predict(tau, H)
+        if tau is None:
+            return core.correct(theta)
+        samples[0] += 1
+        return core.predict(tau, H, startup=samples[0] * H < startup_until - 1e-9)
 
     return call
 
@@ -69,7 +75,7 @@ def test_luenberger_errors_after_0_1_s(modes, x0):
 
 def test_luenberger_fmu_reproduces_the_open_loop_run(observer_fmu):
     plant = PlantCore(LinkParameters(n_modes=2), np.zeros(6))
-    core = _luenberger(PAPER_X0)
+    core = _luenberger(PAPER_X0, startup_until=0.02)  # the FMU's default start-up stage
     worst = 0.0
     with instance(observer_fmu, "open_loop") as obs:
         for k in range(200):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from flexlink.fmus.observer.kalman import KalmanCore, measurement_variance
 from flexlink.fmus.observer.luenberger import LuenbergerCore
 from flexlink.fmus.observer.sliding import SlidingModeCore
 from fmpy import read_model_description
@@ -54,7 +55,7 @@ def test_estimate_at_a_point_uses_the_measurement_at_that_point(observer_fmu):
     h = 1e-3
     core = LuenbergerCore(initial_estimate=PAPER_X0)
     core.start(h)
-    with instance(observer_fmu, "feed") as obs:
+    with instance(observer_fmu, "feed", startup_time=0.0) as obs:  # the robust gain only
         got0 = obs.get(*ESTIMATES, "innovation")
         assert got0 == pytest.approx([*core.correct(0.0), -0.1], rel=1e-12, abs=1e-15)
         obs.set(theta=0.01)  # no doStep: the outputs must follow theta at once
@@ -77,7 +78,7 @@ def test_luenberger_fmu_matches_core_with_changing_step(observer_fmu):
     core.start(1e-3)
     t = 0.0
     with instance(observer_fmu, "steps", theta_hat_start=0.0, q1_hat_start=0.0,
-                  theta_dot_hat_start=0.0, q1_dot_hat_start=0.0) as obs:
+                  theta_dot_hat_start=0.0, q1_dot_hat_start=0.0, startup_time=0.0) as obs:
         for h in steps:
             theta, tau = rng.normal(0.0, 0.1), rng.normal(0.0, 50.0)
             obs.set(theta=theta)
@@ -103,7 +104,7 @@ def test_prediction_estimator_publishes_the_prediction_from_the_corrected_estima
     rng = np.random.default_rng(7)
     xbar = np.array(PAPER_X0)
     theta = 0.0
-    with instance(observer_fmu, "pred", prediction_estimator=True) as obs:
+    with instance(observer_fmu, "pred", prediction_estimator=True, startup_time=0.0) as obs:
         assert obs.get(*ESTIMATES) == PAPER_X0  # the prior at the start
         for k in range(40):
             if k % 7 != 3:  # sometimes theta is left as it was
@@ -217,7 +218,89 @@ def test_bad_kind_is_an_error(observer_fmu):
     obs = Instance(observer_fmu, "bad_kind")
     obs.slave.setupExperiment(startTime=0.0)
     obs.slave.enterInitializationMode()
-    obs.slave.setString([obs.vr["kind"]], ["kalman"])
+    obs.slave.setString([obs.vr["kind"]], ["extended-kalman"])
     text = _error_text(obs, obs.slave.exitInitializationMode)
-    assert "kind = 'kalman'" in text and "luenberger" in text
+    assert "kind = 'extended-kalman'" in text and "'luenberger', 'kalman' and 'sliding-mode'" \
+        in text
     obs.slave.freeInstance()
+
+
+# --------------------------------------------------------------- Kalman kind
+def _kalman(fmu, name="kf", **params):
+    """Instantiate with kind = kalman (a String parameter: set by hand)."""
+    inst = Instance(fmu, name)
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    inst.slave.setString([inst.vr["kind"]], ["kalman"])
+    inst.set(**params)
+    inst.slave.exitInitializationMode()
+    return inst
+
+
+@pytest.mark.parametrize("prediction", [False, True])
+def test_kalman_fmu_matches_its_core_through_the_start_up_stage(observer_fmu, prediction):
+    """The FMU drives its core as documented: start-up corrections (time-varying gain)
+    for the samples before startup_time = 0.02 s, the steady-state gain after; the
+    estimates published are [theta, q1, theta_dot, q1_dot] of the six-state model
+    (prediction form: those of the prior)."""
+    h = 1e-3
+    params = {"measurement_resolution": 2 * np.pi / 4096, "measurement_noise_std": 1e-4}
+    core = KalmanCore(2, measurement_variance(1e-5, params["measurement_resolution"], 1e-4),
+                      initial_estimate=PAPER_X0)
+    core.start(h, True)
+    rng = np.random.default_rng(11)
+    obs = _kalman(observer_fmu, prediction_estimator=prediction, **params)
+    try:
+        for k in range(40):
+            theta, tau = float(rng.normal(0.0, 0.05)), float(rng.normal(0.0, 40.0))
+            obs.set(theta=theta)
+            estimate = core.correct(theta)
+            want = core.published(core.prior if prediction else estimate)
+            assert obs.get(*ESTIMATES) == pytest.approx(want, rel=1e-12, abs=1e-15), k
+            assert obs.get("innovation")[0] == pytest.approx(core.innovation, rel=1e-12)
+            obs.set(tau=tau)
+            obs.slave.doStep(k * h, h)
+            core.predict(tau, h, (k + 1) * h < 0.02 - 1e-9)
+    finally:
+        obs.free()
+
+
+@pytest.mark.parametrize(("params", "fragment"), [
+    ({"measurement_noise_floor": 0.0}, "measurement_noise_floor = 0.0: must be > 0"),
+    ({"process_noise_modal": 0.0}, "process_noise_modal = 0.0: must be > 0"),
+    ({"communication_step": 2e-3}, "communication_step = 0.002: must be < 0.001886 s for the "
+                                   "kalman kind with model_modes = 2"),
+    ({"startup_std_q": -1.0}, "startup_std_q = -1.0"),
+])
+def test_bad_kalman_parameters_are_errors_naming_them(observer_fmu, params, fragment):
+    obs = Instance(observer_fmu, "bad_kalman")
+    obs.slave.setupExperiment(startTime=0.0)
+    obs.slave.enterInitializationMode()
+    obs.slave.setString([obs.vr["kind"]], ["kalman"])
+    obs.set(**params)
+    assert fragment in _error_text(obs, obs.slave.exitInitializationMode)
+    obs.slave.freeInstance()
+
+
+def test_one_mode_kalman_may_use_a_longer_step(observer_fmu):
+    obs = _kalman(observer_fmu, model_modes=1, communication_step=5e-3)
+    obs.slave.doStep(0.0, 5e-3)
+    assert all(np.isfinite(obs.get(*ESTIMATES)))
+    obs.free()
+
+
+def test_the_kalman_kind_keeps_the_divergence_guard(observer_fmu):
+    obs = _kalman(observer_fmu)
+    try:
+        text = ""
+        for k in range(200):  # an angle the link cannot follow: the estimate runs away
+            obs.set(theta=50.0 * k)
+            try:
+                obs.get(*ESTIMATES)
+                obs.slave.doStep(k * 1e-3, 1e-3)
+            except FMICallException:
+                text = " ".join(t for status, t in obs.messages if status == 3)
+                break
+        assert "left the divergence bound" in text and "the observer diverged" in text
+    finally:
+        obs.slave.freeInstance()
