@@ -28,7 +28,7 @@ from pathlib import Path
 
 from flexlink.fmus.build import cached_fmu
 from flexlink.fmus.encoder.core import EncoderCore
-from fmu_session import initialised_slave
+from fmu_session import initialized_slave
 
 FLEXLINK = [sys.executable, "-m", "flexlink"]
 STEP = 1e-3
@@ -54,7 +54,7 @@ def fmu_run(fmu: Path, unzipdir: str) -> tuple[float, float]:
     def configure(slave, vr):
         slave.setReal([vr["noise_std"]], [1e-4])
 
-    slave, vr = initialised_slave(fmu, unzipdir, configure)
+    slave, vr = initialized_slave(fmu, unzipdir, configure)
     theta_vr, out_vr = [vr["theta"]], [vr["theta_measured"]]
     t, in_step = 0.0, 0.0
     start = time.perf_counter()

@@ -1,9 +1,11 @@
-"""Microseconds per observer doStep, both kinds: through fmpy (FMU) and for the bare core.
+"""Microseconds per observer doStep, every kind: through fmpy (FMU) and for the bare core.
 
 Run: ``python benchmarks/bench_observer.py``. Prints medians over several repeats;
 each FMU step is ``setReal(theta)`` (recomputes the corrected estimate),
 ``getReal`` of the five outputs, ``setReal(tau)`` and ``doStep`` of 1 ms. The
-sliding-mode kind runs at its default internal step (5 us, 200 substeps per step).
+sliding-mode kind runs at its default internal step (5 us, 200 substeps per step);
+the Luenberger and Kalman kinds past their start-up stage (the steady-state gain,
+the cost of the whole run but its first 20 samples).
 
 The Luenberger kind is also timed with the Jacobi schedule's cycle (``getReal`` of
 the five outputs, then ``setReal`` of theta and tau, then ``doStep``), with
@@ -18,6 +20,7 @@ import time
 from pathlib import Path
 
 from flexlink.fmus.build import cached_fmu
+from flexlink.fmus.observer.kalman import KalmanCore
 from flexlink.fmus.observer.luenberger import LuenbergerCore
 from flexlink.fmus.observer.sliding import SlidingModeCore
 from fmu_session import initialized_slave
@@ -26,18 +29,21 @@ from flexlink.profiles import paper_like_torque
 
 STEP = 1e-3
 REPEATS = 5
-STEPS = {"luenberger": 2000, "sliding-mode": 30}
+STEPS = {"luenberger": 2000, "kalman": 2000, "sliding-mode": 30}
 
 
 def core_run(kind: str, torques) -> float:
-    core = LuenbergerCore() if kind == "luenberger" else SlidingModeCore()
-    if kind == "luenberger":
+    core = {"luenberger": LuenbergerCore, "kalman": KalmanCore,
+            "sliding-mode": SlidingModeCore}[kind]()
+    if kind != "sliding-mode":
         core.start(STEP)
     start = time.perf_counter()
     for k, tau in enumerate(torques):
         theta = 1e-4 * k
-        core.correct(theta)
-        if kind == "luenberger":
+        estimate = core.correct(theta)
+        if kind == "kalman":
+            core.published(estimate)  # what the FMU publishes
+        if kind != "sliding-mode":
             core.predict(tau, STEP)
         else:
             core.predict(theta, tau, STEP)
@@ -56,8 +62,10 @@ def fmu_run(fmu: Path, unzipdir: str, kind: str, torques, jacobi: bool = False,
     inputs_vr = [vr["theta"], vr["tau"]]
     out_vr = [vr[n] for n in ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat",
                               "innovation")]
-    slave.doStep(0.0, STEP)
-    t = STEP
+    warm_up = 0 if kind == "sliding-mode" else 25  # past the start-up stage (0.02 s)
+    for k in range(warm_up):
+        slave.doStep(k * STEP, STEP)
+    t = warm_up * STEP
     in_step = 0.0
     start = time.perf_counter()
     for k, tau in enumerate(torques):

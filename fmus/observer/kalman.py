@@ -51,8 +51,8 @@ floor 1e-5 rad and both process noises 9e-6 (3e-3 squared), the four loops on an
 ideal sensor are within 2 % of the true-state loops (peaks 1.00 on the two-mode
 plant, 1.02 on the one-mode plant, whose model the default two-mode estimator
 does not match); on the default job a 12-bit encoder (``measurement_resolution``
-2 pi / 4096) gives a torque RMS at rest of about 3 N m (the Luenberger kind: 25)
-and white noise of 1e-3 rad about 3 N m (Luenberger: 35). Ten times more process
+2 pi / 4096) gives a torque RMS at rest of 3.2 N m (the Luenberger kind: 27.5)
+and white noise of 1e-3 rad 1.4-2.7 N m (Luenberger: 48). Ten times more process
 noise (or a ten times lower floor) makes the one-mode loop diverge (the model
 mismatch); less raises the residual vibration at rest on noisy sensors (a slow
 estimate of the hub-free elastic modes).
