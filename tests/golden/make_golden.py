@@ -1,6 +1,6 @@
 """Write the golden references of tests/golden/ from the independent transcriptions.
 
-    python -m tests.golden.make_golden [--only plant,csmc,fsmc,observer,closed-loop]
+    python -m tests.golden.make_golden [--only plant,csmc,fsmc,observer,encoder,closed-loop]
 
 Regenerating is a deliberate act (a reviewed commit of the changed files), never done
 by the tests. Nothing here imports flexlink: the references come from
@@ -26,7 +26,7 @@ STEP = 1e-3
 STOP = 1.0
 #: |fmu - ref| <= RelTol * max |ref| per output (README.md: how each was chosen)
 REL_TOL = {"FlexlinkPlant": 3e-4, "FlexlinkCsmc": 1e-10, "FlexlinkFsmc": 1e-10,
-           "FlexlinkObserver": 1e-10}
+           "FlexlinkObserver": 5e-10, "FlexlinkEncoder": 1e-15}
 PLANT_OUTPUTS = ("theta", "q1", "q2", "theta_dot", "q1_dot", "q2_dot", "tip_deflection",
                  "tip_x", "tip_y", "energy")
 CONTROLLER_OUTPUTS = {"FlexlinkCsmc": ("tau", "s", "phi"),
@@ -114,8 +114,8 @@ def controller(model: str) -> None:
 def observer_run(signals: dict) -> None:
     t = times()
     theta, tau = signals["theta"], signals["tau"]
-    poles = (-175 + 303j, -175 - 303j, -250.0, -300.0)
-    est = observer.Luenberger(poles, (0.1, 0.004, 0.2, 0.5), STEP)
+    est = observer.Luenberger(observer.DEFAULT_POLES, (0.1, 0.004, 0.2, 0.5), STEP,
+                              startup_time=observer.STARTUP_TIME)
     rows = [[*est.correct(float(theta[0])), est.innovation]]
     for k in range(len(t) - 1):
         est.correct(float(theta[k]))          # u(t_k) set: corrected at once
@@ -124,6 +124,17 @@ def observer_run(signals: dict) -> None:
     rows = np.array(rows)
     write_run("FlexlinkObserver", {"theta": theta, "tau": tau},
               dict(zip(OBSERVER_OUTPUTS, rows.T, strict=True)))
+
+
+def encoder_run(signals: dict) -> None:
+    """The encoder at its defaults (4096 counts, no noise, bias or delay): the plant
+    reference's theta rounded half up to the count, q = 2 pi / 4096, by numpy. The FMU
+    has no feedthrough delay here, so row k+1 is the count of theta(t_k) (the input held)."""
+    theta = signals["theta"]
+    q = 2.0 * math.pi / 4096
+    counted = np.floor(theta / q + 0.5) * q
+    out = np.concatenate([counted[:1], counted[:-1]])
+    write_run("FlexlinkEncoder", {"theta": theta}, {"theta_measured": out})
 
 
 # ------------------------------------------------------------- closed-loop figures
@@ -147,8 +158,8 @@ def closed_loop(kind: str, states: str, modes: int, stop: float = 5.0) -> dict:
     link = Link(n_modes=modes)
     n = modes + 1
     law = control.PaperController(fuzzy=kind == "fsmc", F3=7.5 if kind == "fsmc" else 12.5)
-    poles = (-175 + 303j, -175 - 303j, -250.0, -300.0)
-    est = observer.Luenberger(poles, (0.1, 0.004, 0.2, 0.5), STEP)
+    est = observer.Luenberger(observer.DEFAULT_POLES, (0.1, 0.004, 0.2, 0.5), STEP,
+                              startup_time=observer.STARTUP_TIME)
     steps = round(stop / STEP)
     x = np.zeros(2 * n)
     rec = {k: np.empty(steps + 1) for k in ("theta", "tip", "tau", "e0", "e1", "e2", "e3")}
@@ -194,10 +205,10 @@ def closed_loops() -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default="plant,csmc,fsmc,observer,closed-loop")
+    parser.add_argument("--only", default="plant,csmc,fsmc,observer,encoder,closed-loop")
     parts = set(parser.parse_args().only.split(","))
     signals = None
-    if parts & {"plant", "observer"}:
+    if parts & {"plant", "observer", "encoder"}:
         signals = plant()
     if "csmc" in parts:
         controller("FlexlinkCsmc")
@@ -205,6 +216,8 @@ def main() -> int:
         controller("FlexlinkFsmc")
     if "observer" in parts:
         observer_run(signals)
+    if "encoder" in parts:
+        encoder_run(signals)
     if "closed-loop" in parts:
         closed_loops()
     return 0

@@ -9,7 +9,15 @@ and eq. 28 carries a factor ``x2``, so only ``d/dx2`` survives, ``770000/6`` and
 Luenberger current estimator (the project's documented design): ``Ad, Bd`` by
 ``scipy.signal.cont2discrete`` (zero-order hold), ``L`` by ``scipy.signal.place_poles``
 on the pair ``(Ad, C Ad)`` so that ``eig((I - L C) Ad) = exp(s h)``; the recursion
-``xbar_k = Ad xhat_(k-1) + Bd tau_(k-1)``, ``xhat_k = xbar_k + L (theta_k - xbar_k[0])``.
+``xbar_k = Ad xhat_(k-1) + Bd tau_(k-1)``, ``xhat_k = xbar_k + L (theta_k - xbar_k[0])``;
+the start-up stage (issue 15): corrections at sample times ``t < startup_time`` use the
+gain of the start-up poles.
+
+Kalman current estimator on the test-bed model (issue 15): the link linearised at rest
+from the constants of :mod:`tests.independent.link` (``M0 = [[J0, c'], [c, Mq]]``,
+stiffness ``diag(0, K)``), ZOH by ``cont2discrete``, white acceleration noise
+discretised by quadrature, the gain from ``scipy.linalg.solve_discrete_are``; the
+start-up stage is the time-varying Kalman recursion from ``P0``.
 
 Sliding-mode observer (eq. 29-30, 37-39) with the project's documented integration:
 semi-implicit Euler over ``ceil(h / internal_step)`` equal substeps, rates first.
@@ -78,15 +86,30 @@ def continuous_gain(poles) -> np.ndarray:
     return place_poles(a.T, c.T, np.asarray(poles, dtype=float)).gain_matrix.T.ravel()
 
 
-class Luenberger:
-    """The current estimator; ``gain(h)`` is recomputed for every step length."""
+#: The documented defaults (issue 15): robust and start-up poles [1/s], start-up length.
+DEFAULT_POLES = (-196 + 200j, -196 - 200j, -250.0, -300.0)
+STARTUP_POLES = (-600 + 300j, -600 - 300j, -700.0, -800.0)
+STARTUP_TIME = 0.02
 
-    def __init__(self, poles, prior, first_step: float) -> None:
+
+class Luenberger:
+    """The current estimator; ``gain(h)`` is recomputed for every step length; before
+    ``startup_time`` the gain of ``startup_poles``."""
+
+    def __init__(self, poles, prior, first_step: float, startup_poles=STARTUP_POLES,
+                 startup_time: float = 0.0) -> None:
         self.poles = tuple(poles)
+        self.startup_poles = tuple(startup_poles)
+        self.startup_time = startup_time
         self.prior = np.asarray(prior, dtype=float)
-        self.gain = current_estimator_gain(self.poles, first_step)
+        self.time = 0.0
+        self.gain = self._gain_at(0.0, first_step)
         self.estimate = self.prior.copy()
         self.innovation = 0.0
+
+    def _gain_at(self, t: float, h: float) -> np.ndarray:
+        poles = self.startup_poles if t < self.startup_time - 1e-9 else self.poles
+        return current_estimator_gain(poles, h)
 
     def correct(self, theta: float) -> np.ndarray:
         self.innovation = theta - self.prior[0]
@@ -96,7 +119,8 @@ class Luenberger:
     def predict(self, tau: float, h: float) -> None:
         ad, bd = discrete(h)
         self.prior = ad @ self.estimate + bd * tau
-        self.gain = current_estimator_gain(self.poles, h)
+        self.time += h
+        self.gain = self._gain_at(self.time, h)
 
 
 class SlidingModeObserver:
@@ -137,3 +161,57 @@ class SlidingModeObserver:
             x2 = x2 + dt * (x4_new - k2b * err - k1 * r2 * sign - c2 * x2)   # eq. 30b, 39a
             x3, x4 = x3_new, x4_new
         self.estimate = np.array([x1, x2, x3, x4])
+
+
+# ------------------------------------------------------------------- Kalman kind
+def test_bed_model(n_modes: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B)`` of the link linearised at rest, from the independent constants."""
+    from .link import Link
+
+    cst = Link(n_modes=n_modes).constants
+    n = n_modes + 1
+    m0 = np.zeros((n, n))
+    m0[0, 0] = cst["J0"]
+    m0[0, 1:] = m0[1:, 0] = cst["c"]
+    m0[1:, 1:] = cst["Mq"]
+    k = np.zeros((n, n))
+    k[1:, 1:] = cst["K"]
+    m_inv = np.linalg.inv(m0)
+    a = np.zeros((2 * n, 2 * n))
+    a[:n, n:] = np.eye(n)
+    a[n:, :n] = -m_inv @ k
+    b = np.concatenate([np.zeros(n), m_inv[:, 0]])
+    return a, b
+
+
+def kalman_design(n_modes: int, r: float, hub: float, modal: float, h: float):
+    """``(Ad, Bd, Qd, M)``: the steady-state current-estimator gain of that noise model."""
+    from scipy.integrate import quad_vec
+    from scipy.linalg import expm, solve_discrete_are
+
+    a, b = test_bed_model(n_modes)
+    size = a.shape[0]
+    n = size // 2
+    ad, bd, *_ = cont2discrete((a, b[:, None], np.eye(size), np.zeros((size, 1))), h,
+                               method="zoh")
+    w = np.zeros((size, size))
+    w[n, n] = hub
+    for i in range(n + 1, size):
+        w[i, i] = modal
+    qd, _ = quad_vec(lambda s: expm(a * s) @ w @ expm(a * s).T, 0.0, h, epsrel=1e-12)
+    c = np.zeros(size)
+    c[0] = 1.0
+    p = solve_discrete_are(ad.T, c[:, None], qd, np.array([[r]]))
+    return ad, bd.ravel(), qd, p @ c / (c @ p @ c + r)
+
+
+def time_varying_gains(ad, qd, r: float, p0: np.ndarray, count: int) -> list[np.ndarray]:
+    """The first ``count`` gains of the time-varying Kalman recursion from ``P0``."""
+    c = np.zeros(ad.shape[0])
+    c[0] = 1.0
+    gains, p = [], p0
+    for _ in range(count):
+        m = p @ c / (c @ p @ c + r)
+        gains.append(m)
+        p = ad @ (p - np.outer(m, c @ p)) @ ad.T + qd
+    return gains

@@ -18,6 +18,10 @@ def test_every_step_including_a_shorter_last_one_has_its_exact_length(all_fmus, 
     spec = preset("csmc", "true", 1, step=step, stop=stop)
     apply_parameter(spec, "plant", "theta_dot_start", 1.0)
     apply_parameter(spec, "controller", "t_on", 100.0)
+    # without the observer: its design holds below 7.8 ms (a 0.1 s step is beyond it)
+    del spec.instances["observer"]
+    spec.connections = [c for c in spec.connections if "observer" not in
+                        (c.source_instance, c.target_instance)]
     result = CoSimulation(spec, all_fmus).run()
     assert result.complete, result.error
     assert result.time[-1] == stop
@@ -83,13 +87,14 @@ def test_a_failing_fmu_stops_the_run_with_its_error_and_the_good_points(all_fmus
 
 
 def test_a_failing_initialization_leaves_no_point(all_fmus):
-    # A prior estimate this far off makes the observer's first correction leave its bound.
+    # A prior estimate this far off makes the observer's first correction (with the gain
+    # of its start-up stage) leave its bound.
     result = CoSimulation(_loop(params={("observer", "theta_hat_start"): 100.0}),
                           all_fmus).run()
     assert result.error is not None and len(result.time) == 0 and len(result.values) == 0
     assert str(result.error) == (
         "observer failed at t = 0 s: fmi2ExitInitializationMode returned error: observer at "
-        "t = 0 s: estimate q1_hat = 24.1663 at t = 0 s left the divergence bound 1: the "
+        "t = 0 s: estimate q1_hat = -195.149 at t = 0 s left the divergence bound 1: the "
         "observer diverged")
 
 

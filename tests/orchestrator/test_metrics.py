@@ -166,7 +166,8 @@ def test_a_sample_on_the_band_edge_is_inside():
 
 def test_summary_without_a_plant_or_without_points():
     empty_keys = {"settling_time": None, "overshoot": None, "max_abs_tip_deflection": None,
-                  "max_abs_torque": None, "max_abs_estimation_error": None}
+                  "max_abs_torque": None, "max_abs_estimation_error": None,
+                  "rms_torque_at_rest": None, "rms_tip_deflection_at_rest": None}
     t = np.arange(0, 1.0, DT)
     run = _result(t, **{"plant.theta": t, "plant.tip_deflection": t})
     assert summarise(run, {}, 1.0) == {**empty_keys, "final_time": pytest.approx(t[-1])}

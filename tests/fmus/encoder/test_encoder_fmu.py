@@ -147,3 +147,38 @@ def test_a_non_finite_angle_is_an_error(encoder_fmu):
         inst.set(theta=math.nan)
     assert any("input theta = nan" in text for status, text in inst.messages if status == 3)
     inst.slave.freeInstance()
+
+
+@pytest.mark.covers("FlexlinkEncoder.theta_measured", "FlexlinkEncoder.counts_per_revolution=1000",
+                    "FlexlinkEncoder.bias=0.0003", "FlexlinkEncoder.delay_steps=1")
+def test_each_parameter_does_what_it_says_against_numpy(encoder_fmu):
+    """Without noise: the count's angle of the previous sample plus the bias, computed here
+    with numpy (round half up on theta / q); the first sample is that of the start."""
+    n, bias = 1000, 3e-4
+    q = 2 * np.pi / n
+    with instance(encoder_fmu, "params", counts_per_revolution=n, bias=bias,
+                  delay_steps=1) as enc:
+        got = np.array(_run(enc, 300))
+    theta = np.array([_theta(k) for k in range(300)])
+    counted = np.floor(theta / q + 0.5) * q + bias
+    np.testing.assert_allclose(got[1:], counted[:-1], rtol=0, atol=1e-15)
+    assert got[0] == pytest.approx(counted[0], abs=1e-15)
+    assert np.abs(got[1:] - theta[1:]).max() > q / 2  # the delay is really there
+
+
+@pytest.mark.covers("FlexlinkEncoder.noise_std=0.002", "FlexlinkEncoder.seed=77")
+def test_the_noise_has_its_standard_deviation_and_follows_the_seed(encoder_fmu):
+    """No counts: measured - theta is the noise; over 20000 samples its mean and standard
+    deviation are within 4.5 standard errors of 0 and noise_std; seed 77 repeats itself and
+    differs from seed 78."""
+    std, count = 2e-3, 20_000
+    runs = {}
+    for seed in (77, 77, 78):
+        with instance(encoder_fmu, f"noise{seed}", counts_per_revolution=0, noise_std=std,
+                      seed=seed) as enc:
+            runs.setdefault(seed, []).append(np.array(_run(enc, count)))
+    noise = runs[77][0] - np.array([_theta(k) for k in range(count)])
+    assert abs(noise.mean()) < 4.5 * std / np.sqrt(count)
+    assert abs(noise.std(ddof=1) / std - 1) < 4.5 / np.sqrt(2 * count)
+    np.testing.assert_array_equal(runs[77][0], runs[77][1])
+    assert np.count_nonzero(runs[77][0] != runs[78][0]) > 0.99 * count

@@ -4,7 +4,13 @@ Luenberger kind: the gain the FMU applies is read back from its outputs (two val
 ``theta`` at the same instant: ``L = d xhat / d theta``) and checked by the eigenvalues
 of the error dynamics ``(I - L C) Ad`` at ``z = exp(s h)``, with ``Ad`` from
 ``scipy.signal.cont2discrete`` on the hand-linearised nominal model, at the first step and
-after each change of the step size; the prediction by ``Ad xhat + Bd tau``.
+after each change of the step size; the prediction by ``Ad xhat + Bd tau``. The robust
+gain with ``startup_time = 0``; the start-up stage's gain before ``startup_time``.
+
+Kalman kind: the gain read back the same way against the steady-state Kalman gain of the
+independent test-bed model (``tests/independent/observer.py``: the link's constants,
+``cont2discrete``, quadrature, ``scipy.linalg.solve_discrete_are``), and in the start-up
+stage against the time-varying Kalman recursion from ``P0``.
 
 Sliding-mode kind: every parameter changed alone against the separate transcription of
 eq. 29-30, 37-39 in ``tests/independent/observer.py``.
@@ -19,7 +25,10 @@ from ...independent import observer as ind
 from ..helpers import Instance, instance
 
 ESTIMATES = ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")
-DEFAULT_POLES = (-175 + 303j, -175 - 303j, -250.0, -300.0)
+DEFAULT_POLES = ind.DEFAULT_POLES
+STARTUP_POLES = ind.STARTUP_POLES
+#: The robust gain alone (the start-up stage is tested on its own below).
+ROBUST = {"startup_time": 0.0}
 PRIOR = np.array([0.1, 0.004, 0.2, 0.5])
 
 
@@ -51,7 +60,7 @@ def assert_poles(gain, h, poles, rtol=1e-7):
                     "FlexlinkObserver.theta_dot_hat", "FlexlinkObserver.q1_dot_hat",
                     "FlexlinkObserver.innovation")
 def test_gain_follows_the_step_size(observer_fmu):
-    with instance(observer_fmu, "gain") as obs:
+    with instance(observer_fmu, "gain", **ROBUST) as obs:
         gain, prior = applied_gain(obs)
         np.testing.assert_allclose(prior, PRIOR, rtol=1e-9)
         assert_poles(gain, 1e-3, DEFAULT_POLES)
@@ -69,7 +78,7 @@ def test_gain_follows_the_step_size(observer_fmu):
             estimate = np.array(obs.get(*ESTIMATES))
             tau = -tau
     # the gains differ by step (the check above would see a gain left at the first one's)
-    with instance(observer_fmu, "gain2") as obs:
+    with instance(observer_fmu, "gain2", **ROBUST) as obs:
         first = applied_gain(obs)[0]
         obs.slave.doStep(0.0, 5e-4)
         second = applied_gain(obs)[0]
@@ -80,18 +89,19 @@ POLE_CASES = [("flex_pole_re", -150.0), ("flex_pole_im", 250.0), ("rigid_pole_1"
               ("rigid_pole_2", -330.0)]
 
 
-def _poles(changes: dict) -> tuple:
-    re = changes.get("flex_pole_re", -175.0)
-    im = changes.get("flex_pole_im", 303.0)
-    return (complex(re, im), complex(re, -im), changes.get("rigid_pole_1", -250.0),
-            changes.get("rigid_pole_2", -300.0))
+def _poles(changes: dict, prefix: str = "", default=DEFAULT_POLES) -> tuple:
+    re = changes.get(f"{prefix}flex_pole_re", default[0].real)
+    im = changes.get(f"{prefix}flex_pole_im", default[0].imag)
+    return (complex(re, im), complex(re, -im),
+            changes.get(f"{prefix}rigid_pole_1", default[2].real),
+            changes.get(f"{prefix}rigid_pole_2", default[3].real))
 
 
 @pytest.mark.parametrize(("name", "value"), [
     pytest.param(n, v, marks=pytest.mark.covers(f"FlexlinkObserver.{n}={v!r}"), id=n)
     for n, v in POLE_CASES])
 def test_each_pole_parameter_places_the_error_dynamics(observer_fmu, name, value):
-    with instance(observer_fmu, "poles", **{name: value}) as obs:
+    with instance(observer_fmu, "poles", **ROBUST, **{name: value}) as obs:
         gain = applied_gain(obs)[0]
         assert_poles(gain, 1e-3, _poles({name: value}))
         obs.slave.doStep(0.0, 2e-3)
@@ -103,19 +113,20 @@ def test_each_pole_parameter_places_the_error_dynamics(observer_fmu, name, value
 
 @pytest.mark.covers("FlexlinkObserver.flex_pole_im=0.0")
 def test_a_zero_imaginary_part_is_a_double_real_pole(observer_fmu):
-    with instance(observer_fmu, "double", flex_pole_im=0.0) as obs:
+    with instance(observer_fmu, "double", flex_pole_im=0.0, **ROBUST) as obs:
         gain = applied_gain(obs)[0]
     # a double pole is defective: its eigenvalues split by sqrt(rounding); compare the
     # characteristic polynomial instead
     ad, _ = ind.discrete(1e-3)
     error = (np.eye(4) - gain[:, None] @ np.array([[1.0, 0, 0, 0]])) @ ad
-    want = np.poly(np.exp(np.array([-175.0, -175.0, -250.0, -300.0]) * 1e-3))
+    re = DEFAULT_POLES[0].real
+    want = np.poly(np.exp(np.array([re, re, -250.0, -300.0]) * 1e-3))
     np.testing.assert_allclose(np.poly(error), want, rtol=0, atol=1e-9)
 
 
 @pytest.mark.covers("FlexlinkObserver.communication_step=0.0005")
 def test_communication_step_sets_the_gain_of_the_first_correction(observer_fmu):
-    with instance(observer_fmu, "first", communication_step=5e-4) as obs:
+    with instance(observer_fmu, "first", communication_step=5e-4, **ROBUST) as obs:
         gain = applied_gain(obs)[0]
     assert_poles(gain, 5e-4, DEFAULT_POLES)
     with pytest.raises(AssertionError):
@@ -132,13 +143,127 @@ START_CASES = [("theta_hat_start", -0.2), ("q1_hat_start", 0.001), ("theta_dot_h
 def test_each_start_value_is_the_prior(observer_fmu, name, value):
     prior = PRIOR.copy()
     prior[[f"{e}_start" for e in ESTIMATES].index(name)] = value
-    with instance(observer_fmu, "start", **{name: value}) as obs:
+    with instance(observer_fmu, "start", **ROBUST, **{name: value}) as obs:
         obs.set(theta=prior[0])  # no innovation: the estimate is the prior itself
         assert obs.get(*ESTIMATES) == pytest.approx(list(prior), rel=1e-15, abs=1e-15)
         obs.set(theta=0.0)
         got = np.array(obs.get(*ESTIMATES))
     gain = ind.current_estimator_gain(DEFAULT_POLES, 1e-3)
     np.testing.assert_allclose(got, prior + gain * (0.0 - prior[0]), rtol=1e-7)
+
+
+# -------------------------------------------------------------- start-up stage
+STARTUP_CASES = [("startup_flex_pole_re", -500.0), ("startup_flex_pole_im", 450.0),
+                 ("startup_rigid_pole_1", -650.0), ("startup_rigid_pole_2", -900.0)]
+
+
+@pytest.mark.parametrize(("name", "value"), [
+    pytest.param(n, v, marks=pytest.mark.covers(f"FlexlinkObserver.{n}={v!r}",
+                                                 "FlexlinkObserver.startup_time=0.005"),
+                 id=n) for n, v in STARTUP_CASES])
+def test_the_start_up_stage_places_its_own_poles_until_startup_time(observer_fmu, name,
+                                                                   value):
+    """Corrections at t < startup_time (here 5 ms) place the start-up poles; at and
+    after it, the robust poles; the gain of each by place_poles as well."""
+    startup = _poles({name: value}, "startup_", STARTUP_POLES)
+    h = 1e-3
+    with instance(observer_fmu, "startup", startup_time=0.005, **{name: value}) as obs:
+        gains = []
+        for k in range(8):
+            gains.append(applied_gain(obs)[0])
+            obs.set(tau=30.0)
+            obs.slave.doStep(k * h, h)
+    for k, gain in enumerate(gains):
+        assert_poles(gain, h, startup if k < 5 else DEFAULT_POLES)
+    np.testing.assert_allclose(gains[0], ind.current_estimator_gain(startup, h), rtol=1e-7)
+    np.testing.assert_allclose(gains[6], ind.current_estimator_gain(DEFAULT_POLES, h),
+                               rtol=1e-7)
+
+
+def test_the_default_start_up_stage_lasts_until_the_controllers_switch_on(observer_fmu):
+    """startup_time defaults to the controllers' t_on (0.02 s): the start-up poles at the
+    samples 0 ... 0.019 s, the robust ones from 0.02 s."""
+    h = 1e-3
+    with instance(observer_fmu, "default") as obs:
+        for k in range(22):
+            gain = applied_gain(obs)[0]
+            if k in (0, 19, 20, 21):
+                assert_poles(gain, h, STARTUP_POLES if k < 20 else DEFAULT_POLES)
+            obs.slave.doStep(k * h, h)
+
+
+# ------------------------------------------------------------------ Kalman kind
+def _kalman(fmu, name: str = "kf", **params):
+    inst = Instance(fmu, name)
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    inst.slave.setString([inst.vr["kind"]], ["kalman"])
+    inst.set(**params)
+    inst.slave.exitInitializationMode()
+    return inst
+
+
+KALMAN = {"measurement_resolution": 2 * np.pi / 2**14, "measurement_noise_std": 3e-4,
+          "measurement_noise_floor": 2e-5, "process_noise_hub": 4e-6,
+          "process_noise_modal": 2.5e-5}
+KALMAN_STARTUP = {"startup_std_theta": 0.05, "startup_std_q": 0.02,
+                  "startup_std_theta_dot": 0.5, "startup_std_q_dot": 2.0}
+
+
+def _variance(p: dict) -> float:
+    return (p["measurement_noise_floor"] ** 2 + p["measurement_resolution"] ** 2 / 12
+            + p["measurement_noise_std"] ** 2)
+
+
+@pytest.mark.covers(*(f"FlexlinkObserver.{k}={v!r}" for k, v in KALMAN.items()),
+                    "FlexlinkObserver.kind='kalman'")
+@pytest.mark.parametrize("modes", [2, 1])
+def test_the_kalman_gain_is_the_test_bed_models(observer_fmu, modes):
+    """After the start-up stage the applied gain is the steady-state Kalman gain of the
+    independent test-bed model with R = floor^2 + q^2/12 + std^2 and the two process
+    noises (the four published components; to 1e-5: scipy's solver's accuracy)."""
+    h = 1e-3
+    _, _, _, want = ind.kalman_design(modes, _variance(KALMAN), KALMAN["process_noise_hub"],
+                                      KALMAN["process_noise_modal"], h)
+    index = [0, 1, modes + 1, modes + 2]
+    obs = _kalman(observer_fmu, "kf", startup_time=0.0, model_modes=modes, **KALMAN)
+    try:
+        gain = applied_gain(obs)[0]
+    finally:
+        obs.free()
+    np.testing.assert_allclose(gain, want[index], rtol=1e-5,
+                               atol=1e-6 * np.abs(want[index]).max())
+
+
+@pytest.mark.covers(*(f"FlexlinkObserver.{k}={v!r}" for k, v in KALMAN_STARTUP.items()),
+                    "FlexlinkObserver.model_modes=1")
+def test_the_kalman_start_up_stage_is_the_time_varying_filter_from_p0(observer_fmu):
+    """Before startup_time the gain of sample k is that of the time-varying recursion from
+    P0 = diag(std)^2 (the first: only theta, sigma_theta^2 / (sigma_theta^2 + R)); one-mode
+    model, so every published component is a state."""
+    h = 1e-3
+    ad, _, qd, steady = ind.kalman_design(1, _variance(KALMAN), KALMAN["process_noise_hub"],
+                                          KALMAN["process_noise_modal"], h)
+    stds = [KALMAN_STARTUP[k] for k in ("startup_std_theta", "startup_std_q",
+                                         "startup_std_theta_dot", "startup_std_q_dot")]
+    want = ind.time_varying_gains(ad, qd, _variance(KALMAN), np.diag(np.square(stds)), 6)
+    obs = _kalman(observer_fmu, "kf0", startup_time=0.005, model_modes=1, **KALMAN,
+                  **KALMAN_STARTUP)
+    try:
+        got = []
+        for k in range(7):
+            got.append(applied_gain(obs)[0])
+            obs.set(tau=20.0)
+            obs.slave.doStep(k * h, h)
+    finally:
+        obs.free()
+    r = _variance(KALMAN)
+    np.testing.assert_allclose(got[0], [stds[0] ** 2 / (stds[0] ** 2 + r), 0, 0, 0],
+                               rtol=1e-12, atol=1e-15)
+    for k in range(5):
+        np.testing.assert_allclose(got[k], want[k], rtol=1e-7,
+                                   atol=1e-9 * np.abs(want[k]).max())
+    np.testing.assert_allclose(got[6], steady, rtol=1e-5, atol=1e-6 * np.abs(steady).max())
 
 
 # ------------------------------------------------------------------ sliding mode
