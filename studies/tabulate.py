@@ -1,6 +1,6 @@
 """The README's tables of the studies, from their sweep folders.
 
-Run: ``python studies/tabulate.py step|payload|youngs SWEEP_DIR`` (the ``--out`` of the
+Run: ``python studies/tabulate.py step|payload|youngs|encoder SWEEP_DIR`` (the ``--out`` of the
 study's ``flexlink sweep``); prints Markdown.
 
 ``step``: for each of the eight loops, the settling time at each communication step and
@@ -13,6 +13,10 @@ at that step and at every smaller one.
 
 ``payload`` / ``youngs``: settling time, max |tip deflection| and max |torque| per
 controller and state source against the varied parameter.
+
+``encoder``: per observer kind, the torque and tip RMS at rest (after 3.5 s) and the
+max |tip| and |torque| per loop against the encoder's resolution or noise (the sweep's
+axis ``sensor.counts_per_revolution`` or ``sensor.noise_std``).
 """
 
 from __future__ import annotations
@@ -128,16 +132,48 @@ def parameter_table(folder: Path, name: str, unit: str, scale: float, nominal: f
     return "\n".join(lines)
 
 
+def encoder_table(folder: Path) -> str:
+    rows, record = _rows(folder)
+    axis = next(a["name"] for a in record["spec"]["axes"] if a["name"].startswith("sensor."))
+    loops = [(c, m) for c in ("csmc", "fsmc") for m in (1, 2)]
+    lines = []
+    for kind in ("luenberger", "kalman"):
+        lines += [f"**{kind}**: torque RMS at rest [N m] / tip RMS at rest [mm] / max |tip| "
+                  "[mm] / max |torque| [N m]; F: the instance whose failure ended the run", "",
+                  f"| {axis} | " + " | ".join(f"{c.upper()}, {m} mode{'s' * (m > 1)}"
+                                             for c, m in loops) + " |",
+                  "|" + " --- |" * (len(loops) + 1)]
+        for value in sorted({float(r[axis]) for r in rows}):
+            cells = []
+            for controller, modes in loops:
+                row = next(r for r in rows if float(r[axis]) == value
+                           and r["observer.kind"] == kind and r["controller"] == controller
+                           and int(r["plant_modes"]) == modes)
+                if row["status"] != "complete":
+                    cells.append(f"F: {_failed_instance(row)}")
+                    continue
+                cells.append(f"{float(row['rms_torque_at_rest']):.3g} / "
+                             f"{float(row['rms_tip_deflection_at_rest']) * 1e3:.2g} / "
+                             f"{float(row['max_abs_tip_deflection']) * 1e3:.2f} / "
+                             f"{float(row['max_abs_torque']):.1f}")
+            shown = str(int(value)) if value.is_integer() else f"{value:g}"
+            lines.append(f"| {shown} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("study", choices=["step", "payload", "youngs"])
+    parser.add_argument("study", choices=["step", "payload", "youngs", "encoder"])
     parser.add_argument("folder", type=Path)
     args = parser.parse_args()
     if not (args.folder / "sweep.csv").is_file():
         sys.exit(f"{args.folder}: no sweep.csv (the study's --out)")
     if args.study == "step":
         print(step_table(args.folder))
+    elif args.study == "encoder":
+        print(encoder_table(args.folder))
     elif args.study == "payload":
         print(parameter_table(args.folder, "plant.payload_mass", "kg", 1.0, 3.405))
     else:

@@ -14,7 +14,8 @@ from flexlink.cli import main
 STUDIES = Path(__file__).resolve().parents[1] / "studies"
 #: Points of each study: the 8 loops x steps, 2 controllers x 2 state sources x values.
 POINTS = {"step_limit_gauss_seidel": 8 * 9, "step_limit_jacobi": 8 * 8,
-          "payload_mass": 4 * 7, "youngs_modulus": 4 * 5}
+          "payload_mass": 4 * 7, "youngs_modulus": 4 * 5,
+          "encoder_resolution": 2 * 4 * 5, "encoder_white_noise": 2 * 4 * 5}
 
 
 @pytest.mark.parametrize("study", sorted(POINTS))

@@ -44,6 +44,7 @@ __all__ = ["SweepFolder", "PointRow", "METRIC_COLUMNS", "TAIL_COLUMNS", "sweep_c
 #: for each estimated state).
 METRIC_COLUMNS = (
     "settling_time", "overshoot", "max_abs_tip_deflection", "max_abs_torque",
+    "rms_torque_at_rest", "rms_tip_deflection_at_rest",
     *(f"max_abs_estimation_error.{s}" for s in ESTIMATED_STATES.values()),
     "final_time", "theta_d", "step", "stop", "master", "startup_time", "loop_time",
 )

@@ -2,7 +2,7 @@
 
 An axis is a name and its values. The name is ``INSTANCE.PARAMETER`` (any
 parameter of an instance) or a scenario option: ``step``, ``stop``, ``master``,
-``controller``, ``states``, ``plant_modes``. Values are a list (``1.7,3.4,6.8``;
+``controller``, ``states``, ``plant_modes``, ``sensor``. Values are a list (``1.7,3.4,6.8``;
 each read as TOML like ``--param``: ``2`` an integer, ``2.0`` a float, a bare
 word a string) or a range ``start:stop:count`` (``count`` evenly spaced values
 from ``start`` to ``stop``, both included, rounded to 15 significant digits so
@@ -16,7 +16,7 @@ values, from ``numpy.random.default_rng(seed)``, so the same seed gives the same
 points.
 
 The same spec can come from a TOML file: a ``[sweep]`` table with the base
-scenario (``controller``, ``states``, ``plant_modes``, ``step``, ``stop``,
+scenario (``controller``, ``states``, ``plant_modes``, ``sensor``, ``step``, ``stop``,
 ``theta_d``, ``master``, ``params``), ``samples``, ``seed`` and a ``[sweep.grid]``
 table of axes (a list of values, a ``"start:stop:count"`` string or a table
 ``{start, stop, count}``); see :func:`sweep_from_table`. A file that also holds a
@@ -41,7 +41,7 @@ import numpy as np
 from ..errors import ConfigError, shown
 from ..scenario import ScenarioOptions
 from ..schedules import SCHEDULES
-from ..system import CONTROLLERS, PLANT_MODES, STATE_SOURCES
+from ..system import CONTROLLERS, PLANT_MODES, SENSORS, STATE_SOURCES
 
 __all__ = ["Axis", "SweepSpec", "parse_axis", "axis_from_value", "sweep_from_table",
            "SCENARIO_AXES", "SWEEP_KEYS"]
@@ -55,14 +55,15 @@ SCENARIO_AXES: dict[str, tuple | None] = {
     "controller": CONTROLLERS,
     "states": STATE_SOURCES,
     "plant_modes": PLANT_MODES,
+    "sensor": SENSORS,
 }
 #: The names that only mean something for a preset (a ``--config`` system is wired
 #: and parametrised by its file).
-_PRESET_ONLY = ("controller", "states", "plant_modes")
+_PRESET_ONLY = ("controller", "states", "plant_modes", "sensor")
 _PARAMETER_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*\Z")
 #: Keys of a ``[sweep]`` table.
-SWEEP_KEYS = ("controller", "states", "plant_modes", "step", "stop", "theta_d", "master",
-              "params", "samples", "seed", "grid")
+SWEEP_KEYS = ("controller", "states", "plant_modes", "sensor", "step", "stop", "theta_d",
+              "master", "params", "samples", "seed", "grid")
 _ALLOWED_NAMES = ("INSTANCE.PARAMETER, " + ", ".join(SCENARIO_AXES))
 
 
@@ -365,7 +366,7 @@ class SweepSpec:
     def to_dict(self) -> dict[str, Any]:
         """The spec as ``sweep.json`` records it (and :attr:`spec_hash` hashes)."""
         base = self.base
-        return {
+        data = {
             "base": {
                 "controller": base.controller, "states": base.states,
                 "plant_modes": base.plant_modes, "step": base.step, "stop": base.stop,
@@ -377,6 +378,9 @@ class SweepSpec:
             "samples": self.samples,
             "seed": self.seed if self.samples is not None else None,
         }
+        if base.sensor is not None:  # (absent otherwise: the hash of older sweeps holds)
+            data["base"]["sensor"] = base.sensor
+        return data
 
     @property
     def spec_hash(self) -> str:
@@ -405,7 +409,7 @@ def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
     for key in table:
         if key not in SWEEP_KEYS:
             problems.append(f"sweep: unknown key {key!r}; allowed: {', '.join(SWEEP_KEYS)}")
-    kinds = {"controller": str, "states": str, "master": str, "plant_modes": int,
+    kinds = {"controller": str, "states": str, "master": str, "plant_modes": int, "sensor": str,
              "step": (int, float), "stop": (int, float), "theta_d": (int, float),
              "samples": int, "seed": int}
     values: dict[str, Any] = {}
@@ -418,7 +422,8 @@ def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
             else:
                 values[key] = value
     for key, allowed in (("controller", CONTROLLERS), ("states", STATE_SOURCES),
-                         ("master", tuple(SCHEDULES)), ("plant_modes", PLANT_MODES)):
+                         ("master", tuple(SCHEDULES)), ("plant_modes", PLANT_MODES),
+                         ("sensor", SENSORS)):
         if key in values and values[key] not in allowed:
             problems.append(f"sweep.{key} = {shown(values.pop(key))}: allowed: "
                             f"{', '.join(map(str, allowed))}")
@@ -442,7 +447,7 @@ def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
             problems.extend(exc.problems)
     base = ScenarioOptions(
         controller=values.get("controller"), states=values.get("states"),
-        plant_modes=values.get("plant_modes"),
+        plant_modes=values.get("plant_modes"), sensor=values.get("sensor"),
         step=float(values["step"]) if "step" in values else None,
         stop=float(values["stop"]) if "stop" in values else None,
         theta_d=float(values["theta_d"]) if "theta_d" in values else None,
