@@ -177,9 +177,11 @@ class RerunSink(Observer):
 
         plant = self.roles.get("plant", "plant")
         controller = self.roles.get("controller", "controller")
+        angles = [f"/{plant}/theta", "/reference/theta_d"]
+        if "sensor" in self.roles:  # what the observer is given, beside the true angle
+            angles.append(f"/{self.roles['sensor']}/theta_measured")
         views = [
-            rrb.TimeSeriesView(name="Hub angle vs theta_d", origin="/",
-                               contents=[f"/{plant}/theta", "/reference/theta_d"]),
+            rrb.TimeSeriesView(name="Hub angle vs theta_d", origin="/", contents=angles),
             rrb.TimeSeriesView(name="Tip deflection", origin="/",
                                contents=[f"/{plant}/tip_deflection"]),
             rrb.TimeSeriesView(name="Torque", origin="/", contents=[f"/{controller}/tau"]),

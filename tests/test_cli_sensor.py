@@ -112,3 +112,20 @@ def test_a_config_file_is_not_combined_with_sensor(runner, ideal_run, tmp_path):
                   "--sensor", "encoder")
     assert result.exit_code == 2
     assert "--plant-modes or --sensor" in result.output
+
+
+def test_the_measured_angle_is_streamed_to_rerun(runner, tmp_path):
+    import rerun.chunk as rc
+
+    out = tmp_path / "rrd"
+    result = runner.invoke(main, ["cosim", "run", "--out", str(out), "--stop", "0.3",
+                                  "--sensor", "encoder"])
+    assert result.exit_code == 0, result.output
+    measured = _columns(out / "results.csv")["sensor.theta_measured"]
+    logged = []
+    for chunk in rc.RrdReader(out / "run.rrd").stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/sensor/theta_measured" and \
+                "Scalars:scalars" in batch.schema.names:
+            logged += [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
+    np.testing.assert_array_equal(np.array(logged), measured)
