@@ -254,7 +254,8 @@ def blueprint_for(roles: dict[str, str], columns: list[str], length: float | Non
     import rerun.blueprint as rrb
 
     present = set(columns)
-    plant, observer, controller = (roles.get(r) for r in ("plant", "observer", "controller"))
+    plant, observer, controller, sensor = (roles.get(r) for r in
+                                           ("plant", "observer", "controller", "sensor"))
 
     def has(instance, variable):
         return instance is not None and f"{instance}.{variable}" in present
@@ -280,7 +281,9 @@ def blueprint_for(roles: dict[str, str], columns: list[str], length: float | Non
             visual_bounds=rrb.VisualBounds2D(x_range=[-half, half], y_range=[-half, half])))
     if has(plant, "theta"):
         hub = series("Hub angle theta and theta_d [rad]", f"/{plant}/theta",
-                     *(["/reference/theta_d"] if with_reference else []))
+                     *(["/reference/theta_d"] if with_reference else []),
+                     # what the observer is given, beside the true angle
+                     *([f"/{sensor}/theta_measured"] if has(sensor, "theta_measured") else []))
         left.append(rrb.Tabs(hub, series("theta estimation error [rad]",
                                          "/estimation_error/theta"), active_tab=0)
                     if has(observer, "theta_hat") else hub)

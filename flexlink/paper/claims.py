@@ -271,12 +271,11 @@ def _observer_rows(runs: Runs, modes: int) -> list[Row]:
 def _deterioration_known(observed: RunData, true: RunData, role: str, variable: str) -> str:
     when = _peak_time(observed, role, variable)
     late = _late_peak(observed, role, variable) / _late_peak(true, role, variable)
-    phase = ("the kick when the controller switches on at 0.02 s with the estimate still "
-             "converging from the paper's initial estimate" if when < 0.1 else
-             "in the approach to theta_d")
+    phase = ("at the switch-on (0.02 s)" if when < 0.1 else "in the approach to theta_d")
     return (f"{_OBSERVER}. The peak with it is at t = {when:.3f} s, {phase}; after 0.1 s the "
-            f"ratio is {late:.2f} (from a zero initial estimate the README measures about "
-            "1.2).")
+            f"ratio is {late:.2f}. The observer's start-up stage has converged before the "
+            "controller switches on; what remains is its nominal design model (eq. 10 and "
+            "28 perturb the coupling coefficients by 2-3 %), README, \"The observer\".")
 
 
 def _convergence_rows(runs: Runs) -> list[Row]:
@@ -292,13 +291,14 @@ def _convergence_rows(runs: Runs) -> list[Row]:
             errors = _error_at(run, _PAPER_SWITCH_ON)
             at = ", ".join(f"{state} {abs(e):.2g} {ESTIMATES[state][1]}"
                            for state, e in errors.items())
-            known = (f"{_OBSERVER}; its error poles (250-350 rad/s) are as fast as the "
-                     "two-mode plant allows (faster ones excite its 1665 rad/s mode) and "
-                     "slower ones make the loop diverge at the switch-on. Slowest state: "
+            known = (f"{_OBSERVER}. Until the controller switches on (the plant at rest, "
+                     "its second mode not excited) it runs a start-up stage with fast error "
+                     "poles (670-800 rad/s), then hands its estimate to the robust poles "
+                     "(250-300 rad/s, as fast as the two-mode plant allows). Slowest state: "
                      f"{slowest} (per state: "
                      + ", ".join(f"{s} {'never' if t is None else f'{t:.3f} s'}"
                                  for s, t in times.items())
-                     + f"); at 0.02 s the errors are still {at}. The paper's sliding-mode "
+                     + f"); at 0.02 s the errors are {at}. The paper's sliding-mode "
                      "observer as published is off by 0.025 rad, 0.78 m, 3.9 rad/s and "
                      "3.6 m/s at 0.02 s (README).")
         rows.append(Row(

@@ -40,11 +40,11 @@ _DIFFERENCES = (
     "**Observer.** The paper's sliding-mode observer (eq. 29-39) does not converge as "
     "published (its gain places the poles only with a sign slip in the linearisation) and "
     "the loop on it diverges; flexlink's default observer is a discrete-time Luenberger "
-    "observer in current-estimator form on the one-mode design model, error poles "
-    "-175 +- 303j, -250 and -300 rad/s (`observer.kind = \"luenberger\"`, README, "
-    "\"The observer\"). The paper's observer is there as `kind = \"sliding-mode\"`. From "
-    "the paper's initial estimate the controller switches on at 0.02 s while the estimate "
-    "is still converging, and the peaks with the observer are that kick.",
+    "observer in current-estimator form on the one-mode design model, with a start-up "
+    "stage of fast error poles until the controller switches on at 0.02 s and robust "
+    "poles after it (`observer.kind = \"luenberger\"`, README, \"The observer\"). The "
+    "paper's observer is there as `kind = \"sliding-mode\"`; `kind = \"kalman\"` (on the "
+    "test-bed model) reproduces the true-state loop.",
     "**Fuzzy breakpoints.** Figs. 2-3 give the membership functions only as drawings; "
     "flexlink's eta-FIS breakpoints were fitted on the one-mode loop (true states) to the "
     "paper's FSMC figures, so those rows agree by construction. The alpha-FIS serves only "

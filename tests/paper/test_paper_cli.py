@@ -133,9 +133,10 @@ def test_observer_convergence_row_is_the_decay_of_the_errors_in_results_csv(
         above = np.flatnonzero(error > 0.02 * error.max())
         latest = max(latest, data["time"][above[-1] + 1])
     assert row["value"] == latest
-    # the observer starts from the paper's estimate: the error decays within a few
-    # pole time constants (poles at 250-350 rad/s), later than the paper's 0.02 s
-    assert 0.02 < row["value"] < 0.1
+    # from the paper's estimate the start-up stage (error poles with real parts of 600 rad/s
+    # and faster) brings the error to 2 % by the switch-on, the paper's 0.02 s, and no
+    # sooner than its slowest pole's decay to 2 % allows
+    assert math.log(1 / 0.02) / 600.0 < row["value"] <= 0.02
 
 
 def test_observer_rows_compare_peaks_with_and_without_the_observer(paper_out, report):
