@@ -11,9 +11,7 @@ written), 130 / 143 / 129 for SIGINT / SIGTERM / SIGHUP.
 from __future__ import annotations
 
 import math
-import os
 import shutil
-import sys
 from pathlib import Path
 
 import click
@@ -72,24 +70,12 @@ def size_problem(estimate: float, limit: float, folder: Path, what: str) -> str 
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
 def cosim_run(out_dir, rerun, max_output, as_json, **scenario) -> None:
     """Run the closed loop (a preset of the paper's scenarios, or --config FILE)."""
-    from flexlink.orchestrator.stopping import PROCESS, StopRequest
+    from flexlink.orchestrator.stopping import exit_command, for_command
 
-    if PROCESS.installed:
-        stop_request, scope = PROCESS, PROCESS.deferred()
-    else:  # called in-process (tests): catch the signals for this command only
-        stop_request = StopRequest()
-        scope = stop_request.catching()
+    stop_request, scope = for_command()
     with scope:
-        code = _run(options_from(**scenario), out_dir, rerun, max_output, as_json,
-                    stop_request)
-        if PROCESS.installed:
-            # Everything is on disk. Leave without the interpreter's shutdown: it would
-            # restore the default signal actions (a late second signal would kill the
-            # process with another status) and rerun's would wait for a frozen viewer.
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
-    sys.exit(code)
+        exit_command(_run(options_from(**scenario), out_dir, rerun, max_output, as_json,
+                          stop_request))
 
 
 def _warn(message: str) -> None:

@@ -27,17 +27,13 @@ def paper(out_dir: Path, scheduler: str | None) -> None:
     says which), 2 for a bad option (an unreachable scheduler, an --out in use), 130
     after Ctrl-C (the finished runs stay in OUT/sweep).
     """
-    from flexlink.orchestrator.stopping import PROCESS, StopRequest
+    from flexlink.orchestrator.stopping import for_command
     from flexlink.paper.cases import print_progress
     from flexlink.paper.reproduce import reproduce
 
     # Signals are noted, never raised inside an FMU: the run in progress ends at its
     # next step with its folder written, and no further case starts.
-    if PROCESS.installed:
-        request, scope = PROCESS, PROCESS.deferred()
-    else:  # called in-process (tests)
-        request = StopRequest()
-        scope = request.catching()
+    request, scope = for_command()
     try:
         with scope:
             result = reproduce(out_dir, scheduler=scheduler, progress=print_progress,

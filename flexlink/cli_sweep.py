@@ -13,7 +13,6 @@ stopped the sweep (the rows so far are written; ``--resume`` goes on from them).
 from __future__ import annotations
 
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -98,21 +97,12 @@ def sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_ru
           as_json, dry_run, **scenario) -> None:
     """Run a set of co-simulations (the product of --grid axes, or --samples random
     points) on Dask and write one row per point into OUT/sweep.csv."""
-    from flexlink.orchestrator.stopping import PROCESS, StopRequest
+    from flexlink.orchestrator.stopping import exit_command, for_command
 
-    if PROCESS.installed:
-        stop_request, scope = PROCESS, PROCESS.deferred()
-    else:  # called in-process (tests): catch the signals for this command only
-        stop_request = StopRequest()
-        scope = stop_request.catching()
+    stop_request, scope = for_command()
     with scope:
-        code = _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_runs,
-                      max_output, as_json, dry_run, scenario, stop_request)
-        if PROCESS.installed:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
-    sys.exit(code)
+        exit_command(_sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume,
+                            keep_runs, max_output, as_json, dry_run, scenario, stop_request))
 
 
 def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_runs,

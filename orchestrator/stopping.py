@@ -8,12 +8,16 @@ steps, ends the run there and reports which signal ended it.
 
 from __future__ import annotations
 
+import os
 import signal
+import sys
 import threading
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
+from typing import NoReturn
 
-__all__ = ["StopRequest", "HANDLED_SIGNALS", "PROCESS", "exit_code_for", "status_for"]
+__all__ = ["StopRequest", "HANDLED_SIGNALS", "PROCESS", "exit_code_for", "status_for",
+           "for_command", "exit_command"]
 
 #: The signals a run handles the same way: stop between steps, write, exit.
 HANDLED_SIGNALS: tuple[signal.Signals, ...] = tuple(
@@ -101,3 +105,31 @@ class StopRequest:
 
 #: The process's request, installed by the command-line entry point.
 PROCESS = StopRequest()
+
+
+def for_command() -> tuple[StopRequest, AbstractContextManager[StopRequest]]:
+    """The request a command's run checks, and the scope in which signals are noted in it.
+
+    From the command line (the entry point installed :data:`PROCESS`) that is the
+    process's request, deferred while the scope lasts; called in-process (tests), a
+    request of the command's own that catches the signals for the scope only.
+    """
+    if PROCESS.installed:
+        return PROCESS, PROCESS.deferred()
+    request = StopRequest()
+    return request, request.catching()
+
+
+def exit_command(code: int) -> NoReturn:
+    """End a command whose results are on disk, with exit status ``code``.
+
+    From the command line the process leaves without the interpreter's shutdown: that
+    would restore the default signal actions (a late second signal would kill the
+    process with another status) and rerun's would wait for a frozen viewer.
+    In-process (tests) it raises :class:`SystemExit` as usual.
+    """
+    if PROCESS.installed:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
