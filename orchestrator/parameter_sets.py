@@ -31,7 +31,15 @@ from .errors import ConfigError
 from .system import SystemSpec
 
 __all__ = ["ParameterSet", "VALIDATED_SETS", "validated_set", "validated_steps",
-           "validated_steps_text", "bind_set", "sensor_measurement_model"]
+           "validated_steps_text", "bind_set", "sensor_measurement_model",
+           "SENSOR_OBSERVER_KIND"]
+
+#: The observer kind of a system with a sensor whose observer's ``kind`` is not given
+#: (and no parameter set binds the observer): behind an encoder the Luenberger kind
+#: turns quantisation into torque chatter (27.5 N m RMS at rest behind the 12-bit
+#: default encoder on the default job) where the Kalman kind, told the encoder's
+#: measurement model, stays at 3.2 N m (README, "The loop at rest against the sensor").
+SENSOR_OBSERVER_KIND = "kalman"
 
 
 @dataclass(frozen=True)
@@ -136,9 +144,10 @@ def sensor_measurement_model(spec: SystemSpec, roles: dict[str, str]) -> dict[st
 
 def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSet | None) -> None:
     """Set the set's parameters on the instances that play each role, the observer's
-    ``communication_step`` to the experiment's step (its gain at the start) and, for a
-    Kalman observer behind an encoder, its measurement model from the encoder's
-    parameters (:func:`sensor_measurement_model`).
+    ``communication_step`` to the experiment's step (its gain at the start) and, behind
+    a sensor, the observer's kind (:data:`SENSOR_OBSERVER_KIND` unless given or bound by
+    the set) and a Kalman observer's measurement model from the encoder's parameters
+    (:func:`sensor_measurement_model`).
 
     Parameters already given in ``spec`` win over the set (a user's explicit choice).
 
@@ -149,6 +158,10 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
     """
     wanted: dict[str, dict[str, Any]] = {}
     if "observer" in roles:
+        if "sensor" in roles and (parameter_set is None
+                                  or "observer" not in parameter_set.parameters):
+            spec.instances[roles["observer"]].parameters.setdefault("kind",
+                                                                    SENSOR_OBSERVER_KIND)
         wanted.setdefault("observer", {})["communication_step"] = spec.step
         wanted["observer"].update(sensor_measurement_model(spec, roles))
     if parameter_set is not None:

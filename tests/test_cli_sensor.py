@@ -63,8 +63,9 @@ def test_an_ideal_sensor_run_is_the_run_of_the_system_without_a_sensor(runner, i
 
 def test_an_encoder_without_counts_noise_bias_or_delay_is_transparent(runner, ideal_run,
                                                                      tmp_path):
+    """With the observer of the ideal run (an encoder's own default is the Kalman kind)."""
     out = tmp_path / "transparent"
-    result = _run(runner, out, "--sensor", "encoder",
+    result = _run(runner, out, "--sensor", "encoder", "--param", "observer.kind=luenberger",
                   "--param", "sensor.counts_per_revolution=0")
     assert result.exit_code == 0, result.output
     got, want = _columns(out / "results.csv"), _columns(ideal_run / "results.csv")
@@ -72,6 +73,32 @@ def test_an_encoder_without_counts_noise_bias_or_delay_is_transparent(runner, id
     np.testing.assert_array_equal(got["sensor.theta_measured"], got["plant.theta"])
     for name in want:  # every signal of the loop, bit for bit
         np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+def test_behind_the_default_encoder_the_default_job_is_quiet_at_rest(runner, ideal_run,
+                                                                    tmp_path):
+    """`cosim run --sensor encoder` (12 bits): the observer is the Kalman kind told the
+    encoder's resolution, within issue 15's bounds at rest (torque RMS <= 11 N m, tip
+    RMS <= 0.6 mm) and settling within 5 % of the ideal-sensor run; the same run as the
+    kind and the resolution given by hand."""
+    import json
+
+    out, by_hand = tmp_path / "default", tmp_path / "by-hand"
+    result = _run(runner, out, "--sensor", "encoder", "--json")
+    assert result.exit_code == 0, result.output
+    config = (out / "config.toml").read_text()
+    assert 'kind = "kalman"' in config and "counts_per_revolution" not in config
+    resolution = 2 * np.pi / 4096
+    assert f"measurement_resolution = {resolution!r}" in config
+    summary = json.loads((out / "summary.json").read_text())
+    ideal = json.loads((ideal_run / "summary.json").read_text())
+    assert summary["rms_torque_at_rest"] <= 11.0
+    assert summary["rms_tip_deflection_at_rest"] <= 0.6e-3
+    assert abs(summary["settling_time"] / ideal["settling_time"] - 1) <= 0.05
+    result = _run(runner, by_hand, "--sensor", "encoder", "--param", "observer.kind=kalman",
+                  "--param", f"observer.measurement_resolution={resolution!r}")
+    assert result.exit_code == 0, result.output
+    assert (by_hand / "results.csv").read_bytes() == (out / "results.csv").read_bytes()
 
 
 def test_the_encoder_measures_whole_counts_and_the_loop_still_settles(runner, tmp_path):

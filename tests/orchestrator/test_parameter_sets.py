@@ -105,6 +105,31 @@ def runs(all_fmus, tmp_path_factory, paper_loop_runs):
     return _Runs(all_fmus, tmp_path_factory, paper_loop_runs)
 
 
+@pytest.mark.parametrize(("given", "master", "kind"), [
+    ({}, "gauss-seidel", "kalman"),               # behind an encoder: the quiet kind
+    ({"kind": "luenberger"}, "gauss-seidel", "luenberger"),  # the user's choice wins
+    ({}, "jacobi", None),                         # the set's validated observer (its default)
+])
+def test_the_observer_behind_an_encoder_is_the_kalman_kind_unless_chosen(given, master, kind):
+    spec = preset("fsmc", "observer", 2, PAPERS_STEP, STOP, "encoder")
+    spec.instances["sensor"].parameters["counts_per_revolution"] = 1024
+    spec.instances["observer"].parameters.update(given)
+    bind_set(spec, roles_of(spec), validated_set(master, PAPERS_STEP))
+    observer = spec.instances["observer"].parameters
+    assert observer.get("kind") == kind
+    if kind == "kalman":  # told the encoder's count angle
+        assert observer["measurement_resolution"] == 2 * math.pi / 1024
+        assert observer["measurement_noise_std"] == 0.0
+    else:
+        assert "measurement_resolution" not in observer
+
+
+def test_without_a_sensor_the_observer_kind_is_the_fmus_default():
+    spec = preset("fsmc", "observer", 2, PAPERS_STEP, STOP, "ideal")
+    bind_set(spec, roles_of(spec), validated_set("gauss-seidel", PAPERS_STEP))
+    assert "kind" not in spec.instances["observer"].parameters
+
+
 def test_there_is_a_jacobi_set_at_the_papers_step():
     assert PAPERS_STEP in JACOBI_STEPS
     parameters = validated_set("jacobi", PAPERS_STEP).parameters
