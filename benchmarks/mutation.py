@@ -81,11 +81,13 @@ def staged_path(source: str) -> str:
 
 
 def stage(work: Path, source: Path = ROOT) -> None:
-    """Copy sources (src layout) and tests of ``source`` into ``work``; keep mutmut's results."""
+    """Copy sources (src layout), tests and the study specs they read of ``source`` into
+    ``work``; keep mutmut's results."""
     src = work / "src" / "flexlink"
     for target, origin in ((src, source / "flexlink"), (src / "fmus", source / "fmus"),
                            (src / "orchestrator", source / "orchestrator"),
-                           (work / "tests", source / "tests")):
+                           (work / "tests", source / "tests"),
+                           (work / "studies", source / "studies")):
         if target.exists():
             for path in target.rglob("*.py"):
                 path.unlink()
@@ -104,6 +106,7 @@ def write_config(work: Path, modules: list[str], selection: list[str],
 # Written by benchmarks/mutation.py (a staged copy; edit the script, not this file).
 [tool.mutmut]
 source_paths = ["src/"]
+also_copy = ["studies/"]
 only_mutate = [{only}]
 pytest_add_cli_args = ["-p", "no:cacheprovider"]
 pytest_add_cli_args_test_selection = [{sel}]

@@ -47,8 +47,10 @@ def parse_covers(name: str) -> tuple[str, str | None]:
 
 #: Fixtures that build FMUs; every other FMU fixture depends on ``fmu_cache``.
 _FMU_FIXTURES = frozenset({"fmu_cache", "broken_fmus"})
-#: Modules whose tests all drive FMUs or the CLI (which builds them).
-_FMU_MODULES = frozenset({"test_cli.py", "test_compliance.py", "test_export.py"})
+#: Modules whose tests all drive FMUs or the CLI (which builds them), or build the wheel
+#: that ships the FMUs' sources (from the checkout: not a fast unit test).
+_FMU_MODULES = frozenset({"test_cli.py", "test_compliance.py", "test_export.py",
+                          "test_packaging.py"})
 
 
 def pytest_collection_modifyitems(config, items):
