@@ -10,6 +10,7 @@ from flexlink.orchestrator.master import RunResult, communication_points, step_l
 from flexlink.orchestrator.metrics import (
     REST_FROM,
     RunningRms,
+    SettlingTime,
     Summary,
     settling_time,
     summarise,
@@ -236,3 +237,89 @@ def test_summary_reports_torque_and_tip_rms_at_rest():
     short.start(columns)
     short.block(t[:3000], values[:3000])
     assert short.result()["rms_torque_at_rest"] is None  # the run ended before rest
+
+
+# ------------------------------------------------------------ streamed in blocks
+def _blocks(n: int, sizes=(0, 1, 7, 0, 1, 400, 2, 1)):
+    """Uneven block boundaries over ``n`` points (empty and one-point blocks included)."""
+    edges, at = [0], 0
+    for size in sizes * (n // sum(sizes) + 1):
+        at = min(n, at + size)
+        edges.append(at)
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+@pytest.mark.parametrize("theta_d", [1.0, -1.0])
+def test_a_summary_fed_in_uneven_blocks_is_the_summary_of_the_whole_run(theta_d):
+    """Every peak, the overshoot and a non-finite estimate lie in an early block; the
+    results are those of one block, and of the values worked out by hand."""
+    t = np.arange(0, 5.0 + DT / 2, DT)
+    theta = theta_d * (1.0 - np.exp(-3.0 * t))
+    theta[300] = 1.3 * theta_d  # the overshoot, early
+    tip = 1e-4 * np.sin(t)
+    tip[20] = -0.008  # the peaks, early
+    tau = np.cos(t)
+    tau[21] = 300.0
+    signals = {"plant.theta": theta, "plant.tip_deflection": tip, "controller.tau": tau}
+    for name in ("q1", "theta_dot", "q1_dot"):
+        signals[f"plant.{name}"] = 0 * t
+        signals[f"observer.{name}_hat"] = 1e-6 * np.cos(t)
+    signals["observer.q1_hat"][150] = np.nan  # after the skip, in an early block
+    signals["observer.theta_dot_hat"][160] = 0.5  # the largest error, early
+    roles = {"plant": "plant", "controller": "controller", "observer": "observer"}
+    run = _result(t, **signals)
+    whole = summarise(run, roles, theta_d, rest_from=1.0)
+    streamed = Summary(roles, theta_d, rest_from=1.0)
+    assert streamed.metrics == {}
+    streamed.start(run.columns)
+    for begin, end in _blocks(len(t)):
+        streamed.block(run.time[begin:end], run.values[begin:end])
+    streamed.finish()
+    assert streamed.metrics == streamed.result()
+    rms = ("rms_torque_at_rest", "rms_tip_deflection_at_rest")  # sums in another order
+    assert {k: v for k, v in streamed.metrics.items() if k not in rms} == \
+        {k: v for k, v in whole.items() if k not in rms}
+    for key in rms:
+        assert streamed.metrics[key] == pytest.approx(whole[key], rel=1e-13)
+    assert whole["overshoot"] == pytest.approx(30.0, rel=1e-12)
+    assert whole["max_abs_tip_deflection"] == 0.008
+    assert whole["max_abs_torque"] == 300.0
+    assert whole["max_abs_estimation_error"] == {"q1": None, "theta_dot": 0.5,
+                                                 "q1_dot": pytest.approx(1e-6, rel=1e-3)}
+    # the torque after rest_from = 1 s is cos(t): its RMS over (1, 5] s by hand
+    late = t > 1.0
+    assert whole["rms_torque_at_rest"] == pytest.approx(
+        math.sqrt(np.mean(np.cos(t[late]) ** 2)), rel=1e-12)
+    assert whole["settling_time"] == pytest.approx(math.log(50.0) / 3.0, abs=DT)
+
+
+def test_the_default_skip_of_the_estimation_errors_is_0_1_s():
+    t = np.arange(0, 1.0 + DT / 2, DT)
+    signals = {"plant.theta": 0 * t, "plant.q1": 0 * t, "observer.q1_hat": 1e-6 + 0 * t}
+    signals["observer.q1_hat"][99] = 1.0  # t = 0.099 s
+    roles = {"plant": "plant", "observer": "observer"}
+    summary = Summary(roles, None)
+    run = _result(t, **signals)
+    summary.start(run.columns)
+    summary.block(run.time, run.values)
+    assert summary.result()["max_abs_estimation_error"] == {"q1": pytest.approx(1e-6)}
+
+
+def test_without_an_observer_there_is_no_estimation_error_entry():
+    t = np.arange(0, 1.0 + DT / 2, DT)
+    run = _result(t, **{"plant.theta": t, "plant.q1": t, "controller.tau": t})
+    summary = summarise(run, {"plant": "plant", "controller": "controller"}, 1.0)
+    assert summary["max_abs_estimation_error"] is None
+    assert summary["max_abs_torque"] == 1.0
+
+
+def test_settling_in_one_point_blocks_and_on_the_last_but_one_point():
+    t = np.arange(6.0)
+    y = np.array([0.0, 0.5, 1.0, 1.0, 0.2, 1.0])  # leaves the band at the last but one
+    assert settling_time(t, y, 1.0) == 5.0
+    reducer = SettlingTime(1.0)
+    for k in range(len(t)):
+        reducer.update(t[k:k + 1], y[k:k + 1])
+    assert reducer.value == 5.0
+    reducer.update(np.array([6.0]), np.array([0.0]))  # one point outside at the end
+    assert reducer.value is None

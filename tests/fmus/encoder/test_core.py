@@ -114,6 +114,45 @@ def test_noise_of_a_sample_depends_on_the_seed_and_the_index_only():
         core.advance(0.0)
 
 
+#: SplitMix64's published outputs (Vigna's splitmix64.c; Rosetta Code, "Pseudo-random
+#: numbers/Splitmix64"): state -> its first four 64-bit words.
+SPLITMIX64_VECTORS = {
+    0: (0xE220A8397B1DCDAF, 0x6E789E6AA1B965F4, 0x06C45D188009454F, None),
+    1234567: (6457827717110365317, 3203168211198807973, 9817491932198370423,
+              4593380528125082431),
+}
+_GAMMA = 0x9E3779B97F4A7C15
+
+
+def _box_muller(a: int, b: int) -> float:
+    """The documented transform of two words: top 53 bits, u1 in (0, 1], cosine branch."""
+    u1 = (a // 2**11 + 1) / 2.0**53
+    u2 = (b // 2**11) / 2.0**53
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@pytest.mark.parametrize("state", sorted(SPLITMIX64_VECTORS))
+def test_the_noise_is_splitmix64_and_box_muller_from_the_published_words(state):
+    """Sample k of stream ``key`` is Box-Muller of SplitMix64's words 2k+1 and 2k+2 from
+    the state ``key``; the stream key of a seed is SplitMix64's finaliser of it (so the key
+    of ``state + gamma`` is the state's first word)."""
+    words = SPLITMIX64_VECTORS[state]
+    assert standard_normal(state, 0) == _box_muller(words[0], words[1])
+    if words[3] is not None:
+        assert standard_normal(state, 1) == _box_muller(words[2], words[3])
+    assert stream_key((state + _GAMMA) % 2**64) == words[0]
+
+
+def test_the_noise_is_added_to_the_counts_angle_and_the_bias():
+    q = 2 * math.pi / 1024
+    core = EncoderCore(1024, noise_std=1e-4, seed=9, bias=-2e-5)
+    key = stream_key(9)
+    for k, theta in enumerate((0.7, 0.7 + 0.4 * q, -1.3)):
+        expected = math.floor(theta / q + 0.5) * q - 2e-5 + 1e-4 * standard_normal(key, k)
+        assert core.output(theta) == expected
+        core.advance(theta)
+
+
 # ----------------------------------------------------------------------- delay
 def test_one_step_delay_delivers_the_previous_acquisition():
     thetas = np.sin(np.linspace(0.0, 6.0, 400)) * 1.5
@@ -129,6 +168,18 @@ def test_one_step_delay_delivers_the_previous_acquisition():
     assert y1[1:] == y0[:-1]
 
 
+def test_the_cores_defaults_are_the_fmus_declared_ones():
+    from flexlink.fmus.encoder.slave import VARIABLES
+
+    start = {v.name: v.start for v in VARIABLES}
+    core, given = EncoderCore(), EncoderCore(**{k: start[k] for k in (
+        "counts_per_revolution", "noise_std", "seed", "bias", "delay_steps")})
+    assert core.step_angle == given.step_angle == 2 * math.pi / 4096
+    noisy = EncoderCore(counts_per_revolution=0, noise_std=1.0)  # the default seed, 0
+    assert noisy.output(0.0) == standard_normal(stream_key(start["seed"]), 0)
+    assert (core.noise_std, core.bias, core.delay_steps) == (0.0, 0.0, 0)
+
+
 # ----------------------------------------------------------------------- errors
 @pytest.mark.parametrize(("kwargs", "names"), [
     ({"counts_per_revolution": -1}, ["counts_per_revolution"]),
@@ -142,3 +193,12 @@ def test_bad_parameters_are_errors_naming_them(kwargs, names):
         EncoderCore(**kwargs)
     for name in names:
         assert f"{name} = " in str(err.value)
+
+
+def test_every_problem_is_reported_in_one_message_in_the_documented_words():
+    with pytest.raises(ValueError) as err:
+        EncoderCore(counts_per_revolution=-1, noise_std=-0.5, bias=math.inf, delay_steps=3)
+    assert str(err.value) == (
+        "counts_per_revolution = -1: must be a positive number of counts, or 0 for no "
+        "quantisation; noise_std = -0.5: must be >= 0 (a standard deviation); "
+        "bias = inf: must be finite; delay_steps = 3: allowed are 0 and 1")

@@ -13,7 +13,7 @@ from flexlink.fmus.observer.design import (
     PUBLISHED_KBAR,
     place_observer,
 )
-from flexlink.fmus.observer.luenberger import DEFAULT_POLES, LuenbergerCore
+from flexlink.fmus.observer.luenberger import DEFAULT_POLES, STARTUP_POLES, LuenbergerCore
 from flexlink.fmus.observer.sliding import SlidingModeCore
 
 from flexlink.nominal import linearise
@@ -67,3 +67,42 @@ def test_bad_poles_are_rejected():
         LuenbergerCore((-1.0, 2.0, -3.0, -4.0))
     with pytest.raises(ValueError, match="kbar"):
         SlidingModeCore(kbar="guess")
+
+
+def test_the_start_up_gain_places_the_start_up_poles_and_the_robust_one_follows():
+    """start(h, True) and predict(.., startup=True) correct with the gain of the start-up
+    poles (independent placement: scipy's place_poles on the design model), the other
+    corrections with the robust poles' gain; without start-up poles both are the robust."""
+    from ...independent.observer import current_estimator_gain
+
+    h, startup = 1e-3, STARTUP_POLES
+    fast, robust = current_estimator_gain(startup, h), current_estimator_gain(DEFAULT_POLES, h)
+    for begin, ahead in ((True, True), (True, False), (False, True), (False, False)):
+        core = LuenbergerCore(DEFAULT_POLES, startup_poles=startup)
+        core.start(h, begin)
+        first = core.correct(0.01) - core.prior
+        core.predict(1.0, h, ahead)
+        second = core.correct(0.02) - core.prior
+        want_first = (fast if begin else robust) * (0.01 - 0.1)
+        np.testing.assert_allclose(first, want_first, rtol=1e-6)
+        np.testing.assert_allclose(second, (fast if ahead else robust) * core.innovation,
+                                   rtol=1e-6)
+    plain = LuenbergerCore(DEFAULT_POLES)
+    plain.start(h)  # the default: the robust gain
+    np.testing.assert_allclose(plain.correct(0.01) - plain.prior, robust * (0.01 - 0.1),
+                               rtol=1e-6)
+    plain.predict(1.0, h)
+    np.testing.assert_allclose(plain.correct(0.02) - plain.prior, robust * plain.innovation,
+                               rtol=1e-6)
+    np.testing.assert_array_equal(LuenbergerCore(DEFAULT_POLES).startup_gain(h),
+                                  LuenbergerCore(DEFAULT_POLES).matrices(h)[2])
+
+
+def test_bad_start_up_poles_are_rejected_naming_them():
+    with pytest.raises(ValueError) as err:
+        LuenbergerCore(startup_poles=(-600.0, -700.0, -800.0))
+    assert str(err.value) == "luenberger start-up poles: need 4, got 3"
+    with pytest.raises(ValueError) as err:
+        LuenbergerCore(startup_poles=(-600.0, 1.0, -700.0, -800.0))
+    assert str(err.value) == ("luenberger start-up poles: pole (1+0j) must have a negative "
+                              "real part")

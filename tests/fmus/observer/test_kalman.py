@@ -143,3 +143,97 @@ def test_a_second_correction_in_the_same_sample_repeats_the_first():
 def test_bad_settings_are_refused_naming_them(kwargs, fragment):
     with pytest.raises(ValueError, match=fragment.replace("(", r"\(")):
         KalmanCore(**kwargs)
+
+
+# ------------------------------------------------ the filter against the textbook recursion
+def test_the_filter_is_the_textbook_recursion_on_the_independent_test_bed_model():
+    """From a prediction before the first measurement, through ten start-up samples
+    (time-varying gain from P0) and ten steady-state ones, with a torque held: the
+    estimates of the recursion x = x- + m (theta - x-[0]), m = P c / (c P c + r),
+    x- <- Ad x + Bd tau, P <- Ad (P - m c P) Ad' + Qd on the model rebuilt from the link's
+    constants (scipy's ZOH, Qd by quadrature, the steady gain by scipy's DARE)."""
+    from ...independent.observer import kalman_design
+
+    r, hub, modal = 1e-8, 2e-5, 5e-6
+    stds, x0 = (0.05, 0.003, 0.7, 0.4), np.array([0.1, 0.004, 0.2, 0.5])
+    core = KalmanCore(2, r, (hub, modal), startup_std=stds, initial_estimate=x0)
+    ad, bd, qd, steady = kalman_design(2, r, hub, modal, H)
+    c = np.eye(6)[0]
+    x = np.zeros(6)
+    x[[0, 1, 3, 4]] = x0
+    p = np.diag(np.square([stds[0], stds[1], stds[1], stds[2], stds[3], stds[3]]))
+    thetas = 0.02 * np.sin(np.arange(21) * 0.3) + 0.001
+    taus = 5.0 * np.cos(np.arange(21) * 0.2)
+
+    def predicted(x, p, tau, startup):
+        return ad @ x + bd * tau, (ad @ p @ ad.T + qd) if startup else p
+
+    prior = core.predict(taus[0], H, startup=True)
+    x, p = predicted(x, p, taus[0], True)
+    np.testing.assert_allclose(prior, x, rtol=1e-12, atol=1e-15)
+    for k in range(1, 21):
+        startup = k <= 10
+        m = p @ c / (c @ p @ c + r) if startup else steady
+        want = x + m * (thetas[k] - x[0])
+        got = core.correct(thetas[k])
+        np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9 * np.abs(want).max())
+        assert core.published(got) == [got[0], got[1], got[3], got[4]]
+        p = p - np.outer(m, c @ p)
+        core.predict(taus[k], H, startup=k < 10)
+        x, p = predicted(want, p, taus[k], k < 10)
+
+
+def test_a_correction_before_any_prediction_or_start_is_refused():
+    with pytest.raises(RuntimeError) as err:
+        KalmanCore(1).correct(0.0)
+    assert str(err.value) == "call start(h) before the first correction"
+
+
+def test_no_process_noise_on_the_hub_is_allowed_and_every_problem_is_named_at_once():
+    core = KalmanCore(2, 1e-8, (0.0, 1e-6))
+    assert np.abs(np.linalg.eigvals(core.error_matrix(H))).max() < 1.0
+    with pytest.raises(ValueError) as err:
+        KalmanCore(3, -1.0)
+    assert str(err.value) == ("model_modes = 3: allowed are 1 and 2; "
+                              "measurement variance = -1.0: must be > 0")
+
+
+def test_a_riccati_equation_without_a_stabilising_solution_is_an_error():
+    """An unstable state nothing measures: the solution grows without bound."""
+    with pytest.raises(ValueError) as err, np.errstate(over="ignore", invalid="ignore"):
+        riccati_doubling(np.array([[2.0]]), np.array([[0.0]]), np.array([[1.0]]))
+    assert str(err.value) == (
+        "the Kalman filter's Riccati equation has no stabilising solution (is there "
+        "process noise on every mode, and a measurement variance > 0?)")
+
+
+def test_the_cores_defaults_are_the_fmus_declared_ones():
+    """A core made with no arguments is the one the FMU builds from its defaults."""
+    from flexlink.fmus.observer.slave import VARIABLES
+
+    start = {v.name: v.start for v in VARIABLES}
+    core = KalmanCore()
+    assert core.index == (0, 1, 3, 4)  # model_modes = 2
+    assert start["model_modes"] == 2
+    assert math.isclose(core.r, measurement_variance(start["measurement_noise_floor"], 0, 0),
+                        rel_tol=1e-15)
+    assert core.noise == (start["process_noise_hub"], start["process_noise_modal"])
+    q, rate = start["startup_std_q"], start["startup_std_q_dot"]
+    p0 = np.square([start["startup_std_theta"], q, q, start["startup_std_theta_dot"],
+                    rate, rate])
+    core.predict(0.0, H, startup=True)  # P = Ad P0 Ad' + Qd
+    ad, _, qd, _ = core.matrices(H)
+    np.testing.assert_allclose(core._p_prior, ad @ np.diag(p0) @ ad.T + qd, rtol=1e-12)
+
+
+def test_without_the_start_up_flag_the_corrections_use_the_steady_state_gain():
+    core, steady = KalmanCore(2, 1e-8), KalmanCore(2, 1e-8)
+    core.start(H)
+    steady.start(H, False)
+    np.testing.assert_array_equal(core.correct(0.01), steady.correct(0.01))
+    core.predict(2.0, H)
+    steady.predict(2.0, H, False)
+    np.testing.assert_array_equal(core.correct(0.02), steady.correct(0.02))
+    gain = core.matrices(H)[3]
+    np.testing.assert_allclose(core.estimate - core.prior, gain * core.innovation,
+                               rtol=1e-12)
