@@ -264,8 +264,9 @@ def test_a_summary_fed_in_uneven_blocks_is_the_summary_of_the_whole_run(theta_d)
     for name in ("q1", "theta_dot", "q1_dot"):
         signals[f"plant.{name}"] = 0 * t
         signals[f"observer.{name}_hat"] = 1e-6 * np.cos(t)
-    signals["observer.q1_hat"][150] = np.nan  # after the skip, in an early block
-    signals["observer.theta_dot_hat"][160] = 0.5  # the largest error, early
+    signals["observer.q1_hat"][3000] = np.nan  # a late block, after finite errors
+    single = next(b for b, e in _blocks(len(t)) if e - b == 1 and t[b] > 0.1)
+    signals["observer.theta_dot_hat"][single] = 0.5  # the largest error, a one-point block
     roles = {"plant": "plant", "controller": "controller", "observer": "observer"}
     run = _result(t, **signals)
     whole = summarise(run, roles, theta_d, rest_from=1.0)

@@ -87,7 +87,7 @@ def test_the_start_up_gain_places_the_start_up_poles_and_the_robust_one_follows(
         np.testing.assert_allclose(first, want_first, rtol=1e-6)
         np.testing.assert_allclose(second, (fast if ahead else robust) * core.innovation,
                                    rtol=1e-6)
-    plain = LuenbergerCore(DEFAULT_POLES)
+    plain = LuenbergerCore(DEFAULT_POLES, startup_poles=startup)
     plain.start(h)  # the default: the robust gain
     np.testing.assert_allclose(plain.correct(0.01) - plain.prior, robust * (0.01 - 0.1),
                                rtol=1e-6)
