@@ -239,7 +239,8 @@ def sensor_runs(fmu_cache):
     behind white noise of 1e-3 rad, and the Luenberger kind behind the 12-bit encoder."""
     return {("kalman", "12-bit"): _run(fmu_cache, "fsmc", 2, sensor=TWELVE_BIT, kind="kalman"),
             ("kalman", "white"): _run(fmu_cache, "fsmc", 2, sensor=WHITE, kind="kalman"),
-            ("luenberger", "12-bit"): _run(fmu_cache, "fsmc", 2, sensor=TWELVE_BIT)}
+            ("luenberger", "12-bit"): _run(fmu_cache, "fsmc", 2, sensor=TWELVE_BIT,
+                                           kind="luenberger")}
 
 
 @pytest.mark.parametrize("sensor", ["12-bit", "white"])
