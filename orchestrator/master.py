@@ -217,6 +217,7 @@ class CoSimulation:
                 emitted = upto
 
         started = clock.perf_counter()
+        loop_start = None
         try:
             try:
                 for name in self.order:
@@ -245,11 +246,12 @@ class CoSimulation:
                     h = grid.step_from(k)
                     for participant in steppers:
                         participant.step(t, h)
-                result.loop_time = clock.perf_counter() - loop_start
             except FmuCallError as exc:
                 result.error = exc
             except KeyboardInterrupt:  # a second Ctrl-C outside our handler
                 stop.note(signal.SIGINT)
+            if loop_start is not None:  # a failed run's loop counts up to its failure
+                result.loop_time = clock.perf_counter() - loop_start
             if stop:
                 result.stop_signal = stop.signum
             hand_over(done)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from flexlink.fmus.controllers.sliding import SlidingModeCore, SmcParameters
@@ -114,8 +116,12 @@ def test_a_failed_run_frees_its_instances_instead_of_keeping_them(all_fmus):
     spec = preset("csmc", "observer", 2, stop=0.2)
     spec.instances["controller"].parameters["F3"] = 1e4  # the observer diverges at 0.035 s
     pool = InstancePool()
+    started = time.perf_counter()
     result = CoSimulation(spec, all_fmus).run(pool=pool)
+    wall = time.perf_counter() - started
     assert result.status == "failed" and len(pool) == 0 and pool.instantiated == 3
+    # its loop is timed up to the failure (35 steps of three FMUs), not reported as 0
+    assert 0.0 < result.loop_time and result.startup_time + result.loop_time < wall
 
 
 def test_a_terminated_instance_is_freed_without_a_second_terminate(all_fmus):
