@@ -9,6 +9,7 @@ entry point of :class:`flexlink.fmus.skeleton.TableSlave` goes through.
 from __future__ import annotations
 
 import enum
+import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -98,17 +99,43 @@ def fmi_call(call: str, failed: Callable[[tuple], Any] = _failed_false) -> Calla
     """
 
     def decorate(method: Callable) -> Callable:
-        def entry(self, *args):
-            if call in self._calls:
-                try:
-                    return method(self, *args)
-                except BaseException as exc:  # noqa: BLE001 - nothing may cross the FMI boundary
-                    # (pythonfmu answers fmi2Fatal and drops the instance; even a
-                    # KeyboardInterrupt raised in here must become an error status)
-                    self._fail(call, exc)
-            else:
-                self._refuse(call)
-            return failed(args)
+        # The guard, spelled out for the arities of the per-step calls (fmi2Get*: 1,
+        # fmi2Set* and fmi2DoStep: 2): a *args wrapper costs about 100 ns more per call.
+        code = method.__code__
+        fixed = not code.co_flags & inspect.CO_VARARGS and method.__defaults__ is None
+        arity = code.co_argcount - 1 if fixed else None
+        if arity == 1:
+            def entry(self, a):
+                if call in self._calls:
+                    try:
+                        return method(self, a)
+                    except BaseException as exc:  # noqa: BLE001 - as below
+                        self._fail(call, exc)
+                else:
+                    self._refuse(call)
+                return failed((a,))
+        elif arity == 2:
+            def entry(self, a, b):
+                if call in self._calls:
+                    try:
+                        return method(self, a, b)
+                    except BaseException as exc:  # noqa: BLE001 - as below
+                        self._fail(call, exc)
+                else:
+                    self._refuse(call)
+                return failed((a, b))
+        else:
+            def entry(self, *args):
+                if call in self._calls:
+                    try:
+                        return method(self, *args)
+                    except BaseException as exc:  # noqa: BLE001 - nothing may cross the FMI
+                        # boundary (pythonfmu answers fmi2Fatal and drops the instance; even
+                        # a KeyboardInterrupt raised in here must become an error status)
+                        self._fail(call, exc)
+                else:
+                    self._refuse(call)
+                return failed(args)
 
         entry.__name__ = method.__name__
         entry.__qualname__ = method.__qualname__

@@ -47,15 +47,17 @@ class is created). They implement hooks:
 Parameters are checked by :func:`~flexlink.fmus.table.parameter_problems`, a
 pure function of a variable table (or an fmpy model description's variables),
 the values and the validator: a master can check a whole system with it before
-instantiating anything. The table (:mod:`.table`) and the state machine
-(:mod:`.lifecycle`) have their own modules; this one re-exports what a slave needs.
+instantiating anything. The table (:mod:`.table`), the state machine
+(:mod:`.lifecycle`) and what a table implies per class, with the plans that make
+the per-step reads and writes cheap (:mod:`.layout`), have their own modules; this
+one re-exports what a slave needs.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
@@ -63,6 +65,7 @@ from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+from .layout import Layout
 from .lifecycle import ALLOWED_STATES, CALLS_IN, FMI_METHODS, State, fmi_call, placeholders
 from .table import (
     ParameterProblem,
@@ -110,40 +113,66 @@ class FmuError(ValueError):
 
 # ---------------------------------------------------------------- layout
 _PYTHONFMU_CLASS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
-_CAUSALITIES = ("parameter", "input", "output", "local")
 
 
-class _Layout:
-    """What a variable table implies, computed once per slave class."""
+def _getter(type_name: str, convert: Callable) -> Callable:
+    """The body of ``fmi2Get<type_name>`` (one function per type: no per-call dispatch)."""
 
-    def __init__(self, cls: type, variables: tuple[Variable, ...]) -> None:
-        names = [v.name for v in variables]
-        duplicates = sorted({n for n in names if names.count(n) > 1})
-        if duplicates:
-            raise TypeError(f"{cls.__name__}.VARIABLES: duplicate names {duplicates}")
-        odd = [v.name for v in variables
-               if v.type not in _PYTHONFMU_CLASS or v.causality not in _CAUSALITIES]
-        if odd:
-            raise TypeError(f"{cls.__name__}.VARIABLES: unknown type or causality of {odd}")
-        self.names = tuple(names)
-        self.index = {n: i for i, n in enumerate(names)}
-        #: per FMI type: value reference -> name
-        self.of_type = {t: {i: v.name for i, v in enumerate(variables) if v.type == t}
-                        for t in _PYTHONFMU_CLASS}
-        self.parameters = frozenset(v.name for v in variables if v.causality == "parameter")
-        self.inputs = tuple(v.name for v in variables if v.causality == "input")
-        self.real_inputs = tuple(v.name for v in variables
-                                 if v.causality == "input" and v.type == "Real")
-        self.feedthrough = frozenset(d for v in variables for d in v.depends_on)
-        unknown = sorted(self.feedthrough - set(self.inputs))
-        if unknown:
-            raise TypeError(f"{cls.__name__}.VARIABLES: outputs depend on non-inputs {unknown}")
-        self.settable = {s: frozenset(self.inputs) | (self.parameters if s in (_I, _M)
-                                                       else frozenset())
-                         for s in State}
-        #: start values, except outputs computed on demand (properties)
-        self.starts = tuple((v.name, v.start) for v in variables
-                            if not isinstance(getattr(cls, v.name, None), property))
+    def get(self, vrs: Iterable[int]) -> list:
+        if self._stale:
+            if self._state is _S:  # _outputs_needed's common case, without the call
+                self.refresh_outputs()
+                self._stale = False
+            else:
+                self._outputs_needed()
+        vrs = tuple(vrs)
+        getter = self._layout.get_plans[type_name].get(vrs)
+        if getter is None:
+            try:
+                getter = self._layout.get_plan(type_name, vrs)
+            except KeyError as exc:
+                raise FmuError(f"value reference {exc.args[0]} is not a {type_name} variable"
+                               ) from None
+        return list(map(convert, getter(self)))
+
+    get.__name__ = f"get_{type_name.lower()}"
+    get.__qualname__ = f"TableSlave.{get.__name__}"
+    return get
+
+
+def _setter(type_name: str, convert: Callable) -> Callable:
+    """The body of ``fmi2Set<type_name>``: a known list of inputs is set without checks."""
+
+    def set_(self, vrs: Iterable[int], values: Iterable) -> None:
+        vrs = tuple(vrs)
+        state = self._state
+        plan = self._layout.set_plans[type_name].get(vrs)
+        if plan is not None and (plan.inputs_only or state is _I or state is _M):
+            changed = plan.names
+            for name, value in zip(changed, values, strict=True):
+                setattr(self, name, convert(value))
+            feedthrough = plan.feedthrough
+        else:  # a list not met yet (or parameters after initialization): check each
+            names, settable = self._layout.of_type[type_name], self._settable
+            changed = []
+            for vr, value in zip(vrs, values, strict=True):
+                name = names.get(vr)
+                if name not in settable:
+                    self._not_settable(type_name, vr, name, value)
+                setattr(self, name, convert(value))
+                changed.append(name)
+            self._layout.remember_set(type_name, vrs, changed)
+            feedthrough = not self._layout.feedthrough.isdisjoint(changed)
+        if state is _S:
+            if feedthrough:
+                self._stale = True
+            self.on_inputs_changed(changed)
+        elif state is not _E:
+            self._stale = True
+
+    set_.__name__ = f"set_{type_name.lower()}"
+    set_.__qualname__ = f"TableSlave.{set_.__name__}"
+    return set_
 
 
 #: Key of the class that made a state (a state restores only into its own FMU).
@@ -199,7 +228,7 @@ class TableSlave(Fmi2Slave):
     }
     #: The numeric core (made by build_core).
     core: Any = None
-    _layout: ClassVar[_Layout]
+    _layout: ClassVar[Layout]
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
@@ -209,7 +238,7 @@ class TableSlave(Fmi2Slave):
                             "hooks (build_core, refresh_outputs, on_inputs_changed, step) and "
                             "makes its per-run attributes there (fmi2Reset drops them)")
         if cls.VARIABLES:
-            cls._layout = _Layout(cls, cls.VARIABLES)
+            cls._layout = Layout(cls, cls.VARIABLES)
             problems = cls.parameter_problems()
             if problems:
                 raise TypeError(f"{cls.__name__}: the start values are not valid parameters: "
@@ -242,7 +271,7 @@ class TableSlave(Fmi2Slave):
         """Write the outputs at the current communication point from the core."""
         raise NotImplementedError
 
-    def on_inputs_changed(self, names: list[str]) -> None:
+    def on_inputs_changed(self, names: Sequence[str]) -> None:
         """Check the inputs ``names`` just set, after initialization (raise FmuError)."""
 
     def step(self, current_time: float, step_size: float) -> None:
@@ -350,10 +379,11 @@ class TableSlave(Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         if not (math.isfinite(step_size) and step_size > 0.0):
             raise FmuError(f"communication step size = {step_size!r}: must be finite and > 0")
-        for name in self._layout.real_inputs:
-            value = getattr(self, name)
-            if not math.isfinite(value):
-                raise FmuError(f"input {name} = {value!r}: must be finite")
+        if not all(map(math.isfinite, self._layout.read_real_inputs(self))):
+            for name in self._layout.real_inputs:
+                value = getattr(self, name)
+                if not math.isfinite(value):
+                    raise FmuError(f"input {name} = {value!r}: must be finite")
         if self._stale:  # the outputs at t_k first: step may use them
             self.refresh_outputs()
         self.step(current_time, step_size)
@@ -380,34 +410,6 @@ class TableSlave(Fmi2Slave):
         return True
 
     # -------------------------------------------------------- variables
-    def _get(self, type_name: str, vrs: Iterable[int], convert: Callable) -> list:
-        if self._stale:
-            self._outputs_needed()
-        names = self._layout.of_type[type_name]
-        try:
-            return [convert(getattr(self, names[vr])) for vr in vrs]
-        except KeyError as exc:
-            raise FmuError(f"value reference {exc.args[0]} is not a {type_name} variable"
-                           ) from None
-
-    def _set(self, type_name: str, vrs: Iterable[int], values: Iterable,
-             convert: Callable) -> None:
-        names, settable = self._layout.of_type[type_name], self._settable
-        changed = []
-        for vr, value in zip(vrs, values, strict=True):
-            name = names.get(vr)
-            if name not in settable:
-                self._not_settable(type_name, vr, name, value)
-            setattr(self, name, convert(value))
-            changed.append(name)
-        state = self._state
-        if state is _S:
-            if not self._stale and not self._layout.feedthrough.isdisjoint(changed):
-                self._stale = True
-            self.on_inputs_changed(changed)
-        elif state is not _E:
-            self._stale = True
-
     def _not_settable(self, type_name: str, vr: int, name: str | None, value: Any) -> None:
         if name is None:
             raise FmuError(f"value reference {vr} is not a {type_name} variable")
@@ -416,37 +418,15 @@ class TableSlave(Fmi2Slave):
                            f"(tried to set {value!r})")
         raise FmuError(f"{name} is an output: it cannot be set (tried {value!r})")
 
-    @fmi_call("fmi2GetReal", placeholders(math.nan))
-    def get_real(self, vrs: Iterable[int]) -> list[float]:
-        return self._get("Real", vrs, float)
-
-    @fmi_call("fmi2GetInteger", placeholders(0))
-    def get_integer(self, vrs: Iterable[int]) -> list[int]:
-        return self._get("Integer", vrs, int)
-
-    @fmi_call("fmi2GetBoolean", placeholders(False))
-    def get_boolean(self, vrs: Iterable[int]) -> list[bool]:
-        return self._get("Boolean", vrs, bool)
-
-    @fmi_call("fmi2GetString", placeholders(""))
-    def get_string(self, vrs: Iterable[int]) -> list[str]:
-        return self._get("String", vrs, str)
-
-    @fmi_call("fmi2SetReal")
-    def set_real(self, vrs: Iterable[int], values: Iterable[float]) -> None:
-        self._set("Real", vrs, values, float)
-
-    @fmi_call("fmi2SetInteger")
-    def set_integer(self, vrs: Iterable[int], values: Iterable[int]) -> None:
-        self._set("Integer", vrs, values, int)
-
-    @fmi_call("fmi2SetBoolean")
-    def set_boolean(self, vrs: Iterable[int], values: Iterable[bool]) -> None:
-        self._set("Boolean", vrs, values, bool)
-
-    @fmi_call("fmi2SetString")
-    def set_string(self, vrs: Iterable[int], values: Iterable[str]) -> None:
-        self._set("String", vrs, values, str)
+    # The entry points of the four types, made by _getter and _setter.
+    get_real = fmi_call("fmi2GetReal", placeholders(math.nan))(_getter("Real", float))
+    get_integer = fmi_call("fmi2GetInteger", placeholders(0))(_getter("Integer", int))
+    get_boolean = fmi_call("fmi2GetBoolean", placeholders(False))(_getter("Boolean", bool))
+    get_string = fmi_call("fmi2GetString", placeholders(""))(_getter("String", str))
+    set_real = fmi_call("fmi2SetReal")(_setter("Real", float))
+    set_integer = fmi_call("fmi2SetInteger")(_setter("Integer", int))
+    set_boolean = fmi_call("fmi2SetBoolean")(_setter("Boolean", bool))
+    set_string = fmi_call("fmi2SetString")(_setter("String", str))
 
     # ------------------------------------------------------------ FMU state
     def _run_state(self) -> dict:

@@ -1,0 +1,114 @@
+"""What a slave's variable table implies, computed once per class: names, sets, access plans.
+
+:class:`Layout` holds, for one slave class, the tables the FMI entry points of
+:class:`~flexlink.fmus.skeleton.TableSlave` look things up in: value reference
+-> name per FMI type, the parameters, the inputs, the direct feedthrough, what
+may be set in each state, the start values.
+
+Access plans: a master reads and writes the same lists of value references at
+every communication point. The first call with a list checks every reference
+and makes its plan (the attribute names, an ``operator.attrgetter`` over them,
+whether they are all inputs, whether one is direct feedthrough); the next calls
+with an equal list find the plan in a dictionary instead of repeating the checks
+per value. Plans belong to the class (an FMU state does not hold them) and are
+dropped when too many distinct lists were met.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from operator import attrgetter
+from typing import Any, NamedTuple
+
+from .lifecycle import State
+from .table import Variable
+
+__all__ = ["Layout", "SetPlan", "TYPES", "CAUSALITIES", "tuple_getter"]
+
+#: The FMI 2.0 variable types a table may use.
+TYPES = ("Real", "Integer", "Boolean", "String")
+#: The causalities a table may use.
+CAUSALITIES = ("parameter", "input", "output", "local")
+#: Distinct value-reference lists remembered per type before the plans are dropped.
+_MAX_PLANS = 256
+
+_I, _M, _S, _T, _E = State
+
+
+def tuple_getter(names: Sequence[str]) -> Callable[[Any], tuple]:
+    """A function returning the attributes ``names`` of an object as a tuple, in order."""
+    names = tuple(names)
+    if len(names) > 1:
+        return attrgetter(*names)
+    if names:
+        get = attrgetter(names[0])
+        return lambda obj: (get(obj),)
+    return lambda obj: ()
+
+
+class SetPlan(NamedTuple):
+    """A list of value references to set, checked once."""
+
+    #: the attribute names, in the list's order
+    names: tuple[str, ...]
+    #: every one is an input (settable in every state that allows fmi2Set*)
+    inputs_only: bool
+    #: one is an input that an output depends on directly
+    feedthrough: bool
+
+
+class Layout:
+    """What a variable table implies, computed once per slave class."""
+
+    def __init__(self, cls: type, variables: tuple[Variable, ...]) -> None:
+        names = [v.name for v in variables]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise TypeError(f"{cls.__name__}.VARIABLES: duplicate names {duplicates}")
+        odd = [v.name for v in variables
+               if v.type not in TYPES or v.causality not in CAUSALITIES]
+        if odd:
+            raise TypeError(f"{cls.__name__}.VARIABLES: unknown type or causality of {odd}")
+        self.names = tuple(names)
+        self.index = {n: i for i, n in enumerate(names)}
+        #: per FMI type: value reference -> name
+        self.of_type = {t: {i: v.name for i, v in enumerate(variables) if v.type == t}
+                        for t in TYPES}
+        self.parameters = frozenset(v.name for v in variables if v.causality == "parameter")
+        self.inputs = tuple(v.name for v in variables if v.causality == "input")
+        self.real_inputs = tuple(v.name for v in variables
+                                 if v.causality == "input" and v.type == "Real")
+        #: the Real inputs' values as a tuple (what fmi2DoStep checks)
+        self.read_real_inputs = tuple_getter(self.real_inputs)
+        self.feedthrough = frozenset(d for v in variables for d in v.depends_on)
+        unknown = sorted(self.feedthrough - set(self.inputs))
+        if unknown:
+            raise TypeError(f"{cls.__name__}.VARIABLES: outputs depend on non-inputs {unknown}")
+        self.settable = {s: frozenset(self.inputs) | (self.parameters if s in (_I, _M)
+                                                       else frozenset())
+                         for s in State}
+        #: start values, except outputs computed on demand (properties)
+        self.starts = tuple((v.name, v.start) for v in variables
+                            if not isinstance(getattr(cls, v.name, None), property))
+        #: per FMI type: value references (a tuple) -> getter / SetPlan
+        self.get_plans: dict[str, dict[tuple, Callable[[Any], tuple]]] = {t: {} for t in TYPES}
+        self.set_plans: dict[str, dict[tuple, SetPlan]] = {t: {} for t in TYPES}
+
+    def get_plan(self, type_name: str, vrs: tuple) -> Callable[[Any], tuple]:
+        """The getter of the variables ``vrs`` of ``type_name`` (KeyError: not one of them)."""
+        names = self.of_type[type_name]
+        getter = tuple_getter([names[vr] for vr in vrs])
+        plans = self.get_plans[type_name]
+        if len(plans) >= _MAX_PLANS:
+            plans.clear()
+        plans[vrs] = getter
+        return getter
+
+    def remember_set(self, type_name: str, vrs: tuple, names: Sequence[str]) -> None:
+        """Remember the plan of ``vrs``, which were just set as ``names`` (all valid)."""
+        plans = self.set_plans[type_name]
+        if len(plans) >= _MAX_PLANS:
+            plans.clear()
+        inputs = self.settable[_S]
+        plans[vrs] = SetPlan(tuple(names), all(n in inputs for n in names),
+                             not self.feedthrough.isdisjoint(names))
