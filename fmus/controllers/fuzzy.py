@@ -34,6 +34,7 @@ __all__ = [
     "TERMS",
     "MamdaniFis",
     "input_grades",
+    "partition",
     "clipped_triangle_moments",
     "fis_problems",
     "default_eta_fis",
@@ -65,6 +66,33 @@ ALPHA_ZERO = (-2.0, 0.0, 2.0)
 ALPHA_LARGE = (-50.0, -50.0, -20.0)
 
 
+def partition(x: float, centres: Sequence[float]) -> tuple[int, float, float]:
+    """The Ruspini partition on ``centres`` at ``x``, as the two terms that may fire.
+
+    Returns
+    -------
+    i, lower, upper : int, float, float
+        The grades of terms ``i`` and ``i + 1`` (``0 <= i <= 3``); every other
+        term's grade is 0. :func:`input_grades` spells out all five.
+    """
+    c0, c1, c2, c3, c4 = centres
+    if x <= c0:
+        return 0, 1.0, 0.0
+    if x >= c4:
+        return 3, 0.0, 1.0
+    if x < c1:
+        r = (x - c0) / (c1 - c0)
+        return 0, 1.0 - r, r
+    if x < c2:
+        r = (x - c1) / (c2 - c1)
+        return 1, 1.0 - r, r
+    if x < c3:
+        r = (x - c2) / (c3 - c2)
+        return 2, 1.0 - r, r
+    r = (x - c3) / (c4 - c3)
+    return 3, 1.0 - r, r
+
+
 def input_grades(x: float, centres: Sequence[float]) -> tuple[float, ...]:
     """Grades of the five input terms at ``x`` (Ruspini partition on ``centres``).
 
@@ -80,24 +108,9 @@ def input_grades(x: float, centres: Sequence[float]) -> tuple[float, ...]:
     tuple of 5 floats
         Grades of NLarge, NSmall, Zero, PSmall, PLarge; they sum to 1.
     """
-    c0, c1, c2, c3, c4 = centres
+    i, lower, upper = partition(x, centres)
     g = [0.0, 0.0, 0.0, 0.0, 0.0]
-    if x <= c0:
-        g[0] = 1.0
-    elif x >= c4:
-        g[4] = 1.0
-    elif x < c1:
-        r = (x - c0) / (c1 - c0)
-        g[0], g[1] = 1.0 - r, r
-    elif x < c2:
-        r = (x - c1) / (c2 - c1)
-        g[1], g[2] = 1.0 - r, r
-    elif x < c3:
-        r = (x - c2) / (c3 - c2)
-        g[2], g[3] = 1.0 - r, r
-    else:
-        r = (x - c3) / (c4 - c3)
-        g[3], g[4] = 1.0 - r, r
+    g[i], g[i + 1] = lower, upper
     return tuple(g)
 
 
@@ -119,7 +132,7 @@ def clipped_triangle_moments(tri: Sequence[float], level: float) -> tuple[float,
     if level <= 0.0:
         return 0.0, 0.0
     a, b, c = tri
-    h = min(level, 1.0)
+    h = 1.0 if level > 1.0 else level  # min(level, 1.0)
     x1 = a + h * (b - a)
     x2 = c - h * (c - b)
     # Polygon (a, 0) - (x1, h) - (x2, h) - (c, 0): exact integrals of a
@@ -171,14 +184,17 @@ class MamdaniFis:
 
     def firing(self, x: float) -> tuple[float, float]:
         """Firing levels of the two output sets at input ``x`` (``max`` over rules)."""
-        grades = input_grades(x, self.centres)
-        f0 = f1 = 0.0
-        for grade, out in zip(grades, self.rules, strict=True):
-            if out:
-                f1 = max(f1, grade)
-            else:
-                f0 = max(f0, grade)
-        return f0, f1
+        # Only the two terms of the partition can fire: the max over the others' zeros
+        # changes nothing.
+        i, lower, upper = partition(x, self.centres)
+        levels = [0.0, 0.0]
+        out = self.rules[i]
+        if lower > levels[out]:
+            levels[out] = lower
+        out = self.rules[i + 1]
+        if upper > levels[out]:
+            levels[out] = upper
+        return levels[0], levels[1]
 
     def __call__(self, x: float) -> float:
         """Crisp output: centroid of the aggregated output set at input ``x``."""
