@@ -145,12 +145,18 @@ def _setter(type_name: str, convert: Callable) -> Callable:
 
     def set_(self, vrs: Iterable[int], values: Iterable) -> None:
         vrs = tuple(vrs)
+        if type(values) is not list:
+            values = list(values)
         state = self._state
         plan = self._layout.set_plans[type_name].get(vrs)
-        if plan is not None and (plan.inputs_only or state is _I or state is _M):
+        if (plan is not None and (plan.inputs_only or state is _I or state is _M)
+                and len(values) == len(plan.names)):
             changed = plan.names
-            for name, value in zip(changed, values, strict=True):
-                setattr(self, name, convert(value))
+            if len(changed) == 1:  # most lists are one input (a zip costs more than the set)
+                setattr(self, changed[0], convert(values[0]))
+            else:
+                for name, value in zip(changed, values):  # noqa: B905 - lengths equal (checked)
+                    setattr(self, name, convert(value))
             feedthrough = plan.feedthrough
         else:  # a list not met yet (or parameters after initialization): check each
             names, settable = self._layout.of_type[type_name], self._settable

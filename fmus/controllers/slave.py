@@ -17,7 +17,7 @@ longer changes them (the declared feedthrough is then a superset).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from ..skeleton import FmuError, ParameterProblem, TableSlave, Variable, strictly_above
@@ -191,7 +191,9 @@ class _ControllerSlave(TableSlave):
         except ValueError as exc:
             raise FmuError(str(exc)) from None
 
-    def on_inputs_changed(self, names: list[str]) -> None:
+    def on_inputs_changed(self, names: Sequence[str]) -> None:
+        if all(map(math.isfinite, map(self.__dict__.__getitem__, names))):
+            return
         for name in names:  # a non-finite input is an error here, never a NaN torque
             value = getattr(self, name)
             if not math.isfinite(value):

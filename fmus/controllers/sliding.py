@@ -101,11 +101,15 @@ def normalised_error(theta: float, theta_d: float) -> float:
     return (theta_d - theta) / theta_d
 
 
-def equivalent_torque(x, theta_d: float, lam: float, design: DesignModel) -> float:
-    """Equivalent control of eq. 14, ``b1^-1 (-ghat_r1 + xdd_d - lambda edot)``, xdd_d = 0."""
+def equivalent_torque(x, theta_d: float, lam: float, design: DesignModel,
+                      b1: float | None = None) -> float:
+    """Equivalent control of eq. 14, ``b1^-1 (-ghat_r1 + xdd_d - lambda edot)``, xdd_d = 0.
+
+    ``b1``: ``design.b1(q)`` if the caller has it already.
+    """
     theta, q, theta_dot, q_dot = x
     g = design.g_hat_r1(theta, q, theta_dot, q_dot)
-    return (-g - lam * theta_dot) / design.b1(q)
+    return (-g - lam * theta_dot) / (design.b1(q) if b1 is None else b1)
 
 
 def boundary_layer_rate(phi: float, k: float, lam: float) -> float:
@@ -310,7 +314,8 @@ class SlidingModeCore:
             kbar = k - phi_dot
         if active:
             b1 = self.design.b1(q)
-            tau = equivalent_torque(x, p.theta_d, p.lam, self.design) - kbar * sat(s / phi) / b1
+            tau = (equivalent_torque(x, p.theta_d, p.lam, self.design, b1)
+                   - kbar * sat(s / phi) / b1)
         else:
             tau = 0.0
         if not math.isfinite(tau):

@@ -115,5 +115,8 @@ class FlexlinkPlant(TableSlave):
         return self.core.energy() if self.core is not None else 0.0
 
     def _write(self, values) -> None:
-        for name, value in zip(OUTPUT_NAMES, values, strict=True):
-            setattr(self, name, value)
+        if len(values) != len(OUTPUT_NAMES):  # (a strict zip costs more than the check)
+            raise ValueError(f"the plant core gave {len(values)} outputs, not "
+                             f"{len(OUTPUT_NAMES)}")
+        # plain instance attributes (no property among them): set in one call
+        self.__dict__.update(zip(OUTPUT_NAMES, values))  # noqa: B905 - lengths checked
