@@ -16,6 +16,7 @@ import csv
 import math
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import time
@@ -93,17 +94,31 @@ def viewer(tmp_path_factory):
         proc = subprocess.Popen(
             [exe, "--headless", "--port", str(port), "--bind", "127.0.0.1",
              "--window-size", f"{WINDOW[0]}x{WINDOW[1]}", "--hide-welcome-screen"],
-            stdout=out, stderr=subprocess.STDOUT, env=env)
+            stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     try:
         client = _connect(proc, url, log)
         yield client, home
     finally:
-        proc.terminate()
+        # the `rerun` on PATH is a wrapper that starts the viewer binary as its child:
+        # end the whole session, or the viewer outlives the suite
+        os.killpg(proc.pid, signal.SIGTERM)
         try:
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
-            proc.kill()
+            os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+        _wait_for_group_to_end(proc.pid)
+
+
+def _wait_for_group_to_end(pgid: int, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.killpg(pgid, signal.SIGKILL)
 
 
 @pytest.fixture(scope="module")
