@@ -59,3 +59,15 @@ def instance(fmu: Path, name: str = "instance", **params):
             inst.free()
         except Exception:  # noqa: BLE001 - an instance in error may refuse terminate
             inst.slave.freeInstance()
+
+
+def observer_of_kind(fmu: Path, kind: str, name: str, **params) -> Instance:
+    """An observer instance of ``kind`` initialized with ``params`` (``kind`` is a String
+    parameter: set by hand, as fmpy's ``Instance.set`` takes numbers)."""
+    inst = Instance(fmu, name)
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    inst.slave.setString([inst.vr["kind"]], [kind])
+    inst.set(**params)
+    inst.slave.exitInitializationMode()
+    return inst

@@ -11,21 +11,14 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from ..helpers import Instance, instance
+from ..helpers import Instance, instance, observer_of_kind
 
 ESTIMATES = ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")
 PAPER_X0 = [0.1, 0.004, 0.2, 0.5]
 
 
 def _sliding(fmu, name="smo", **params):
-    """Instantiate with kind = sliding-mode (a String parameter: set by hand)."""
-    inst = Instance(fmu, name)
-    inst.slave.setupExperiment(startTime=0.0)
-    inst.slave.enterInitializationMode()
-    inst.slave.setString([inst.vr["kind"]], ["sliding-mode"])
-    inst.set(**params)
-    inst.slave.exitInitializationMode()
-    return inst
+    return observer_of_kind(fmu, "sliding-mode", name, **params)
 
 
 def _error_messages(inst, call) -> list[str]:
@@ -227,14 +220,7 @@ def test_bad_kind_is_an_error(observer_fmu):
 
 # --------------------------------------------------------------- Kalman kind
 def _kalman(fmu, name="kf", **params):
-    """Instantiate with kind = kalman (a String parameter: set by hand)."""
-    inst = Instance(fmu, name)
-    inst.slave.setupExperiment(startTime=0.0)
-    inst.slave.enterInitializationMode()
-    inst.slave.setString([inst.vr["kind"]], ["kalman"])
-    inst.set(**params)
-    inst.slave.exitInitializationMode()
-    return inst
+    return observer_of_kind(fmu, "kalman", name, **params)
 
 
 @pytest.mark.parametrize("prediction", [False, True])

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from ...independent import observer as ind
-from ..helpers import Instance, instance
+from ..helpers import Instance, instance, observer_of_kind
 
 ESTIMATES = ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")
 DEFAULT_POLES = ind.DEFAULT_POLES
@@ -194,13 +194,7 @@ def test_the_default_start_up_stage_lasts_until_the_controllers_switch_on(observ
 
 # ------------------------------------------------------------------ Kalman kind
 def _kalman(fmu, name: str = "kf", **params):
-    inst = Instance(fmu, name)
-    inst.slave.setupExperiment(startTime=0.0)
-    inst.slave.enterInitializationMode()
-    inst.slave.setString([inst.vr["kind"]], ["kalman"])
-    inst.set(**params)
-    inst.slave.exitInitializationMode()
-    return inst
+    return observer_of_kind(fmu, "kalman", name, **params)
 
 
 KALMAN = {"measurement_resolution": 2 * np.pi / 2**14, "measurement_noise_std": 3e-4,
