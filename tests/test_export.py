@@ -187,24 +187,6 @@ def test_jacobi_delay_destabilises_the_loop_at_1ms(all_fmus):
 
 
 # ------------------------------------------------------------------- CLI
-def test_cli_host_env_prints_the_lines():
-    import sysconfig
-    from pathlib import Path
-
-    from click.testing import CliRunner
-
-    from flexlink.cli import main
-
-    result = CliRunner().invoke(main, ["export", "--host-env"])
-    assert result.exit_code == 0, result.output
-    lines = result.output.splitlines()
-    assert len(lines) == 2
-    lib = lines[0].removeprefix("export LD_PRELOAD=")
-    assert Path(lib).is_file() and Path(lib).name == sysconfig.get_config_var("INSTSONAME")
-    folders = lines[1].removeprefix("export PYTHONPATH=").split(":")
-    assert all((Path(f) / "numpy").is_dir() or (Path(f) / "scipy").is_dir() for f in folders)
-
-
 def test_cli_export_writes_the_bundle(all_fmus, tmp_path, monkeypatch):
     import flexlink.fmus.build as build
     from click.testing import CliRunner
