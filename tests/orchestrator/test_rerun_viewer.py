@@ -12,6 +12,7 @@ start (no ``rerun`` executable, no graphics adapter).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
@@ -100,12 +101,15 @@ def viewer(tmp_path_factory):
         yield client, home
     finally:
         # the `rerun` on PATH is a wrapper that starts the viewer binary as its child:
-        # end the whole session, or the viewer outlives the suite
-        os.killpg(proc.pid, signal.SIGTERM)
+        # end the whole session, or the viewer outlives the suite (a viewer that
+        # could not start has ended it already)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
         try:
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         _wait_for_group_to_end(proc.pid)
 
