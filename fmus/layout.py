@@ -78,6 +78,8 @@ class Layout:
         self.inputs = tuple(v.name for v in variables if v.causality == "input")
         self.real_inputs = tuple(v.name for v in variables
                                  if v.causality == "input" and v.type == "Real")
+        #: their value references (the FMU's binary may hold values set into them)
+        self.real_input_vrs = [self.index[n] for n in self.real_inputs]
         #: the Real inputs' values as a tuple (what fmi2DoStep checks)
         self.read_real_inputs = tuple_getter(self.real_inputs)
         self.feedthrough = frozenset(d for v in variables for d in v.depends_on)

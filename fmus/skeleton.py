@@ -55,8 +55,11 @@ one re-exports what a slave needs.
 
 from __future__ import annotations
 
+import _thread
 import copy
 import math
+import sys
+import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
@@ -94,6 +97,10 @@ __all__ = [
 
 _I, _M, _S, _T, _E = State
 _PINNED: list[dict] = []
+#: The slave each thread made last, for the FMU's binary to take (``status_shim.c``,
+#: ``attach``): thread id -> weak reference. Shared by every FMU in the process
+#: (each has its own copy of this module); the binary removes the entry it takes.
+_NEW_SLAVES: dict[int, weakref.ref] = sys.__dict__.setdefault("_flexlink_fmu_ports", {})
 
 
 def pin_module_globals(namespace: dict) -> None:
@@ -267,6 +274,7 @@ class TableSlave(Fmi2Slave):
                 start=var.start if var.causality in ("parameter", "input") else None,
             ))
         self._restart()
+        _NEW_SLAVES[_thread.get_ident()] = weakref.ref(self)
 
     # ----------------------------------------------------------- the hooks
     def build_core(self) -> None:
@@ -414,6 +422,28 @@ class TableSlave(Fmi2Slave):
         """
         self._restart()
         return True
+
+    # ----------------------------------------------- the binary's fast path
+    # The FMU's binary calls these instead of pythonfmu's runtime once it has the
+    # instance (``status_shim.c``): the same guarded methods, fewer crossings.
+    @property
+    def _fast_inputs(self) -> list[int]:
+        """Value references whose ``fmi2SetReal`` the binary may hold until the next call."""
+        return self._layout.real_input_vrs
+
+    def _fast_get(self, vrs: list[int] | None, values: list[float] | None,
+                  out_vrs: list[int] | None) -> list[float] | None:
+        """``fmi2SetReal(vrs, values)`` held by the binary, then ``fmi2GetReal(out_vrs)``."""
+        if vrs is not None:
+            self.set_real(vrs, values)
+        return None if out_vrs is None else self.get_real(out_vrs)
+
+    def _fast_step(self, vrs: list[int] | None, values: list[float] | None,
+                   current_time: float, step_size: float) -> bool:
+        """``fmi2SetReal(vrs, values)`` held by the binary, then ``fmi2DoStep``."""
+        if vrs is not None:
+            self.set_real(vrs, values)
+        return self.do_step(current_time, step_size)
 
     # -------------------------------------------------------- variables
     def _not_settable(self, type_name: str, vr: int, name: str | None, value: Any) -> None:

@@ -15,9 +15,19 @@
  * ("undefined symbol: _Py_NoneStruct"), and without numpy and scipy on the
  * Python path the slave's import fails. fmi2Instantiate then logs the fix with
  * fmi2Fatal and returns NULL.
+ *
+ * The per-step calls take a shorter way (the fast path, below): pythonfmu's
+ * runtime builds its argument lists with Py_BuildValue, looks each method up by
+ * name and scans the log queue on every call, about 2 us of a 3 us fmi2SetReal.
+ * Once the instance has stepped into "step complete", fmi2SetReal of finite
+ * values into Real inputs is held here and handed over with the next call that
+ * reaches Python; fmi2GetReal and fmi2DoStep call the slave's guarded methods
+ * directly. The slave's code and its checks are the same either way; the
+ * environment variable FLEXLINK_FMU_FAST_PATH=0 turns the fast path off.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -42,6 +52,8 @@ typedef struct {
     int user_logging;
     int error_logged;
     int module_missing; /* the runtime reported a failed Python import */
+    char* name;
+    struct FastPath* fast; /* NULL: every call goes through pythonfmu's runtime */
 } Shim;
 
 static void* inner_lib = NULL;
@@ -145,6 +157,317 @@ static fmi2Status settle(Shim* s, fmi2Status status) {
     return status;
 }
 
+/* ------------------------------------------------------------------ fast path
+ * CPython's functions are looked up in the process (RTLD_DEFAULT) once
+ * pythonfmu's runtime has loaded, which needs them there too: this binary
+ * neither links to libpython nor depends on one Python version's headers, and
+ * uses only functions of the stable ABI (plus PyObject_Vectorcall when the
+ * Python has it). Objects are opaque pointers; reference counts change only
+ * through Py_IncRef and Py_DecRef.
+ */
+typedef struct PyObj PyObj;
+typedef long Py_ssize;
+
+static struct {
+    int loaded; /* 1: all found, -1: not available */
+    int (*is_initialized)(void);
+    int (*gil_ensure)(void);
+    void (*gil_release)(int);
+    void (*incref)(PyObj*);
+    void (*decref)(PyObj*);
+    PyObj* (*list_new)(Py_ssize);
+    int (*list_set)(PyObj*, Py_ssize, PyObj*); /* steals the item */
+    PyObj* (*list_get)(PyObj*, Py_ssize);      /* borrowed */
+    Py_ssize (*list_size)(PyObj*);
+    int (*list_set_slice)(PyObj*, Py_ssize, Py_ssize, PyObj*);
+    PyObj* (*tuple_new)(Py_ssize);
+    int (*tuple_set)(PyObj*, Py_ssize, PyObj*);
+    PyObj* (*float_new)(double);
+    double (*float_as)(PyObj*);
+    PyObj* (*long_new)(unsigned long);
+    long (*long_as)(PyObj*);
+    PyObj* (*call)(PyObj*, PyObj*);
+    PyObj* (*vectorcall)(PyObj*, PyObj* const*, size_t, PyObj*);
+    PyObj* (*getattr)(PyObj*, const char*);
+    PyObj* (*sys_get)(const char*);       /* borrowed */
+    PyObj* (*dict_get)(PyObj*, PyObj*);   /* borrowed */
+    int (*dict_del)(PyObj*, PyObj*);
+    PyObj* (*weakref_get)(PyObj*);        /* borrowed */
+    unsigned long (*thread_id)(void);
+    int (*is_true)(PyObj*);
+    PyObj* (*err_occurred)(void);
+    void (*err_fetch)(PyObj**, PyObj**, PyObj**);
+    void (*err_clear)(void);
+    PyObj* (*str)(PyObj*);
+    const char* (*utf8)(PyObj*, Py_ssize*);
+    PyObj* none;
+} py;
+
+static int load_python_api(void) {
+    if (py.loaded) return py.loaded > 0;
+    py.loaded = -1;
+#define PYSYM(field, name) *(void**)(&py.field) = dlsym(RTLD_DEFAULT, name); if (!py.field) return 0;
+    PYSYM(is_initialized, "Py_IsInitialized") PYSYM(gil_ensure, "PyGILState_Ensure")
+    PYSYM(gil_release, "PyGILState_Release") PYSYM(incref, "Py_IncRef") PYSYM(decref, "Py_DecRef")
+    PYSYM(list_new, "PyList_New") PYSYM(list_set, "PyList_SetItem") PYSYM(list_get, "PyList_GetItem")
+    PYSYM(list_size, "PyList_Size") PYSYM(list_set_slice, "PyList_SetSlice")
+    PYSYM(tuple_new, "PyTuple_New") PYSYM(tuple_set, "PyTuple_SetItem")
+    PYSYM(float_new, "PyFloat_FromDouble") PYSYM(float_as, "PyFloat_AsDouble")
+    PYSYM(long_new, "PyLong_FromUnsignedLong") PYSYM(long_as, "PyLong_AsLong")
+    PYSYM(call, "PyObject_CallObject") PYSYM(getattr, "PyObject_GetAttrString")
+    PYSYM(sys_get, "PySys_GetObject") PYSYM(dict_get, "PyDict_GetItem")
+    PYSYM(dict_del, "PyDict_DelItem") PYSYM(weakref_get, "PyWeakref_GetObject")
+    PYSYM(thread_id, "PyThread_get_thread_ident") PYSYM(is_true, "PyObject_IsTrue")
+    PYSYM(err_occurred, "PyErr_Occurred") PYSYM(err_fetch, "PyErr_Fetch")
+    PYSYM(err_clear, "PyErr_Clear") PYSYM(str, "PyObject_Str")
+    PYSYM(utf8, "PyUnicode_AsUTF8AndSize") PYSYM(none, "_Py_NoneStruct")
+#undef PYSYM
+    *(void**)(&py.vectorcall) = dlsym(RTLD_DEFAULT, "PyObject_Vectorcall"); /* optional */
+    py.loaded = 1;
+    return 1;
+}
+
+#define HELD_MAX 64   /* input values held between two calls into Python */
+#define INPUTS_MAX 64 /* Real inputs an FMU may have for the fast path */
+
+typedef struct FastPath {
+    PyObj* slave;
+    PyObj* get;      /* slave._fast_get(vrs, values, out_vrs) -> list | None */
+    PyObj* step;     /* slave._fast_step(vrs, values, t, h) -> bool */
+    PyObj* log_queue;
+    fmi2ValueReference inputs[INPUTS_MAX];
+    size_t n_inputs;
+    int holding;     /* step complete: fmi2SetReal of inputs may be held */
+    fmi2ValueReference held_vr[HELD_MAX];
+    fmi2Real held_value[HELD_MAX];
+    size_t n_held;
+    fmi2ValueReference last_vr[HELD_MAX]; /* the last fmi2GetReal's list, kept as objects */
+    size_t n_last;
+    PyObj* last_list;
+} FastPath;
+
+static PyObj* call_slave(PyObj* method, PyObj* const* args, size_t n) {
+    if (py.vectorcall) return py.vectorcall(method, args, n, NULL);
+    PyObj* tuple = py.tuple_new((Py_ssize)n);
+    if (!tuple) return NULL;
+    for (size_t i = 0; i < n; i++) {
+        py.incref(args[i]);
+        py.tuple_set(tuple, (Py_ssize)i, args[i]);
+    }
+    PyObj* result = py.call(method, tuple);
+    py.decref(tuple);
+    return result;
+}
+
+/* Hand the slave's queued messages to the shim's logger, as pythonfmu's runtime does. */
+static void drain_log(Shim* s) {
+    PyObj* queue = s->fast->log_queue;
+    Py_ssize n = py.list_size(queue);
+    if (n <= 0) return;
+    for (Py_ssize i = 0; i < n; i++) {
+        PyObj* item = py.list_get(queue, i);
+        PyObj* msg = py.getattr(item, "msg");
+        PyObj* category = py.getattr(item, "category");
+        PyObj* status = py.getattr(item, "status");
+        const char* msg_text = msg ? py.utf8(msg, NULL) : NULL;
+        const char* category_text = category && category != py.none ? py.utf8(category, NULL) : "";
+        long level = status ? py.long_as(status) : fmi2Error;
+        if (py.err_occurred()) py.err_clear();
+        shim_logger(s, s->name, (fmi2Status)level, category_text ? category_text : "",
+                    "%s", msg_text ? msg_text : "(a message that is not text)");
+        if (msg) py.decref(msg);
+        if (category) py.decref(category);
+        if (status) py.decref(status);
+    }
+    py.list_set_slice(queue, 0, n, NULL);
+}
+
+/* An exception that crossed the slave's guard (a bug): pythonfmu answers fmi2Fatal. */
+static fmi2Status python_failed(Shim* s, const char* call) {
+    PyObj *type = NULL, *value = NULL, *trace = NULL;
+    py.err_fetch(&type, &value, &trace);
+    PyObj* text = value ? py.str(value) : NULL;
+    const char* what = text ? py.utf8(text, NULL) : NULL;
+    if (py.err_occurred()) py.err_clear();
+    shim_logger(s, s->name, fmi2Fatal, "logStatusFatal", "%s: an exception crossed the slave's "
+                "guard: %s", call, what ? what : "(unknown)");
+    if (text) py.decref(text);
+    if (type) py.decref(type);
+    if (value) py.decref(value);
+    if (trace) py.decref(trace);
+    s->fast->holding = 0;
+    return fmi2Fatal;
+}
+
+/* The held input values as two new lists (None, None when there are none). */
+static int held_lists(FastPath* f, PyObj** vrs, PyObj** values) {
+    if (!f->n_held) {
+        *vrs = *values = py.none;
+        py.incref(py.none);
+        py.incref(py.none);
+        return 1;
+    }
+    *vrs = py.list_new((Py_ssize)f->n_held);
+    *values = py.list_new((Py_ssize)f->n_held);
+    if (!*vrs || !*values) return 0;
+    for (size_t i = 0; i < f->n_held; i++) {
+        py.list_set(*vrs, (Py_ssize)i, py.long_new(f->held_vr[i]));
+        py.list_set(*values, (Py_ssize)i, py.float_new(f->held_value[i]));
+    }
+    f->n_held = 0;
+    return 1;
+}
+
+/* The value references of an fmi2GetReal as a list (the last call's, reused). */
+static PyObj* get_list(FastPath* f, const fmi2ValueReference vr[], size_t n) {
+    if (f->last_list && n == f->n_last && !memcmp(vr, f->last_vr, n * sizeof(*vr))) {
+        py.incref(f->last_list);
+        return f->last_list;
+    }
+    PyObj* list = py.list_new((Py_ssize)n);
+    if (!list) return NULL;
+    for (size_t i = 0; i < n; i++) py.list_set(list, (Py_ssize)i, py.long_new(vr[i]));
+    if (n <= HELD_MAX) {
+        if (f->last_list) py.decref(f->last_list);
+        memcpy(f->last_vr, vr, n * sizeof(*vr));
+        f->n_last = n;
+        f->last_list = list;
+        py.incref(list);
+    }
+    return list;
+}
+
+/* _fast_get(held vrs, held values, vrs): hand over the held inputs, read vrs into v
+ * (n == 0: hand them over only). The caller holds the GIL. */
+static fmi2Status fast_get(Shim* s, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    FastPath* f = s->fast;
+    PyObj* args[3] = {NULL, NULL, NULL};
+    if (!held_lists(f, &args[0], &args[1])) return python_failed(s, "fmi2GetReal");
+    if (n) {
+        args[2] = get_list(f, vr, n);
+    } else {
+        args[2] = py.none;
+        py.incref(py.none);
+    }
+    PyObj* result = args[2] ? call_slave(f->get, args, 3) : NULL;
+    for (int i = 0; i < 3; i++) if (args[i]) py.decref(args[i]);
+    if (!result) return python_failed(s, "fmi2GetReal");
+    fmi2Status status = fmi2OK;
+    if (n) {
+        if (py.list_size(result) != (Py_ssize)n) {
+            py.decref(result);
+            if (py.err_occurred()) py.err_clear();
+            shim_logger(s, s->name, fmi2Fatal, "logStatusFatal",
+                        "fmi2GetReal: the slave returned a list of the wrong length");
+            return fmi2Fatal;
+        }
+        for (size_t i = 0; i < n; i++) v[i] = py.float_as(py.list_get(result, (Py_ssize)i));
+        if (py.err_occurred()) {
+            py.decref(result);
+            return python_failed(s, "fmi2GetReal");
+        }
+    }
+    py.decref(result);
+    drain_log(s);
+    status = settle(s, status);
+    if (status >= fmi2Error) f->holding = 0;
+    return status;
+}
+
+static fmi2Status fast_step(Shim* s, fmi2Real t, fmi2Real h) {
+    FastPath* f = s->fast;
+    PyObj* args[4] = {NULL, NULL, py.float_new(t), py.float_new(h)};
+    PyObj* result = NULL;
+    if (held_lists(f, &args[0], &args[1]) && args[2] && args[3])
+        result = call_slave(f->step, args, 4);
+    for (int i = 0; i < 4; i++) if (args[i]) py.decref(args[i]);
+    if (!result) return python_failed(s, "fmi2DoStep");
+    int ok = py.is_true(result);
+    py.decref(result);
+    drain_log(s);
+    fmi2Status status = settle(s, ok > 0 ? fmi2OK : fmi2Discard);
+    f->holding = status == fmi2OK;
+    return status;
+}
+
+/* Hand the held values over before a call that goes through pythonfmu's runtime. */
+static fmi2Status flush_held(Shim* s) {
+    if (!s->fast || !s->fast->n_held) return fmi2OK;
+    int gil = py.gil_ensure();
+    fmi2Status status = fast_get(s, NULL, 0, NULL);
+    py.gil_release(gil);
+    return status;
+}
+
+static void detach(Shim* s) {
+    FastPath* f = s->fast;
+    if (!f) return;
+    s->fast = NULL;
+    if (py.is_initialized()) {
+        int gil = py.gil_ensure();
+        PyObj* refs[] = {f->slave, f->get, f->step, f->log_queue, f->last_list};
+        for (size_t i = 0; i < sizeof(refs) / sizeof(refs[0]); i++) if (refs[i]) py.decref(refs[i]);
+        py.gil_release(gil);
+    }
+    free(f);
+}
+
+/* Take the slave this thread's fmi2Instantiate (or fmi2Reset) just made: its
+ * __init__ leaves a weak reference in sys._flexlink_fmu_ports[thread id]. */
+static void attach(Shim* s) {
+    const char* off = getenv("FLEXLINK_FMU_FAST_PATH");
+    if ((off && !strcmp(off, "0")) || !load_python_api() || !py.is_initialized()) return;
+    int gil = py.gil_ensure();
+    PyObj* ports = py.sys_get("_flexlink_fmu_ports");
+    PyObj* key = ports ? py.long_new(py.thread_id()) : NULL;
+    PyObj* ref = key ? py.dict_get(ports, key) : NULL;
+    PyObj* slave = ref ? py.weakref_get(ref) : NULL;
+    FastPath* f = NULL;
+    if (slave && slave != py.none) detach(s); /* a new slave (fmi2Reset makes one) */
+    if (slave && slave != py.none && (f = (FastPath*)calloc(1, sizeof(FastPath)))) {
+        f->slave = slave;
+        py.incref(slave);
+        f->get = py.getattr(slave, "_fast_get");
+        f->step = py.getattr(slave, "_fast_step");
+        f->log_queue = py.getattr(slave, "log_queue");
+        PyObj* inputs = py.getattr(slave, "_fast_inputs");
+        Py_ssize n = inputs ? py.list_size(inputs) : -1;
+        int usable = f->get && f->step && f->log_queue && n >= 0 && n <= INPUTS_MAX;
+        for (Py_ssize i = 0; usable && i < n; i++)
+            f->inputs[i] = (fmi2ValueReference)py.long_as(py.list_get(inputs, i));
+        f->n_inputs = usable ? (size_t)n : 0;
+        if (inputs) py.decref(inputs);
+        if (py.err_occurred()) {
+            py.err_clear();
+            usable = 0;
+        }
+        if (usable) {
+            s->fast = f;
+            f = NULL;
+        }
+    }
+    if (ref) py.dict_del(ports, key);
+    if (key) py.decref(key);
+    if (py.err_occurred()) py.err_clear();
+    py.gil_release(gil);
+    if (f) { /* not usable: everything stays with pythonfmu's runtime */
+        s->fast = f;
+        detach(s);
+    }
+}
+
+/* May fmi2SetReal(vr, n, v) be held? Finite values into Real inputs, step complete. */
+static int can_hold(const FastPath* f, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    if (!f->holding || !vr || !v || f->n_held + n > HELD_MAX) return 0;
+    for (size_t i = 0; i < n; i++) {
+        if (!isfinite(v[i])) return 0; /* the slave refuses it at once, by the slow way */
+        size_t j = 0;
+        while (j < f->n_inputs && f->inputs[j] != vr[i]) j++;
+        if (j == f->n_inputs) return 0;
+    }
+    return 1;
+}
+
 const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char* fmi2GetVersion(void) { return fmi2Version; }
 
@@ -181,13 +504,17 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         return NULL;
     }
     s->error_logged = 0;
+    s->name = strdup(name ? name : "");
+    attach(s);
     return s;
 }
 
 void fmi2FreeInstance(fmi2Component c) {
     Shim* s = (Shim*)c;
     if (!s) return;
+    detach(s);
     inner_fmi2FreeInstance(s->inner);
+    free(s->name);
     free(s);
 }
 
@@ -198,26 +525,69 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const 
 }
 
 #define S ((Shim*)c)
-#define FORWARD(call) return settle(S, call)
+/* Through pythonfmu's runtime, once the held input values are handed over. */
+#define FORWARD(call) do { \
+        fmi2Status held_ = flush_held(S); \
+        if (held_ >= fmi2Error) return held_; \
+        fmi2Status status_ = settle(S, call); \
+        if (S->fast && status_ >= fmi2Error) S->fast->holding = 0; \
+        return status_; \
+    } while (0)
+/* The same, for calls after which inputs may no longer be held here. */
+#define FORWARD_AND_STOP_HOLDING(call) do { \
+        if (S->fast) S->fast->holding = 0; \
+        FORWARD(call); \
+    } while (0)
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0,
                                fmi2Boolean sd, fmi2Real t1) {
     FORWARD(inner_fmi2SetupExperiment(S->inner, td, tol, t0, sd, t1));
 }
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) { FORWARD(inner_fmi2EnterInitializationMode(S->inner)); }
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) { FORWARD(inner_fmi2ExitInitializationMode(S->inner)); }
-fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(inner_fmi2Terminate(S->inner)); }
-fmi2Status fmi2Reset(fmi2Component c) { FORWARD(inner_fmi2Reset(S->inner)); }
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) { FORWARD(inner_fmi2GetReal(S->inner, vr, n, v)); }
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) { FORWARD_AND_STOP_HOLDING(inner_fmi2EnterInitializationMode(S->inner)); }
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    fmi2Status status = flush_held(S);
+    if (status >= fmi2Error) return status;
+    status = settle(S, inner_fmi2ExitInitializationMode(S->inner));
+    if (S->fast) S->fast->holding = status == fmi2OK;
+    return status;
+}
+fmi2Status fmi2Terminate(fmi2Component c) { FORWARD_AND_STOP_HOLDING(inner_fmi2Terminate(S->inner)); }
+fmi2Status fmi2Reset(fmi2Component c) {
+    if (S->fast) {
+        S->fast->holding = 0;
+        S->fast->n_held = 0; /* a reset forgets them anyway */
+    }
+    fmi2Status status = settle(S, inner_fmi2Reset(S->inner));
+    if (S->fast) attach(S); /* pythonfmu's runtime answers fmi2Reset with a new slave */
+    return status;
+}
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    if (S->fast && (n == 0 || (vr && v))) {
+        int gil = py.gil_ensure();
+        fmi2Status status = fast_get(S, vr, n, v);
+        py.gil_release(gil);
+        return status;
+    }
+    FORWARD(inner_fmi2GetReal(S->inner, vr, n, v));
+}
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) { FORWARD(inner_fmi2GetInteger(S->inner, vr, n, v)); }
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) { FORWARD(inner_fmi2GetBoolean(S->inner, vr, n, v)); }
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { FORWARD(inner_fmi2GetString(S->inner, vr, n, v)); }
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) { FORWARD(inner_fmi2SetReal(S->inner, vr, n, v)); }
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    FastPath* f = S->fast;
+    if (f && can_hold(f, vr, n, v)) {
+        memcpy(f->held_vr + f->n_held, vr, n * sizeof(*vr));
+        memcpy(f->held_value + f->n_held, v, n * sizeof(*v));
+        f->n_held += n;
+        return fmi2OK;
+    }
+    FORWARD(inner_fmi2SetReal(S->inner, vr, n, v));
+}
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) { FORWARD(inner_fmi2SetInteger(S->inner, vr, n, v)); }
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) { FORWARD(inner_fmi2SetBoolean(S->inner, vr, n, v)); }
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) { FORWARD(inner_fmi2SetString(S->inner, vr, n, v)); }
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) { FORWARD(inner_fmi2GetFMUstate(S->inner, st)); }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) { FORWARD(inner_fmi2SetFMUstate(S->inner, st)); }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) { FORWARD_AND_STOP_HOLDING(inner_fmi2SetFMUstate(S->inner, st)); }
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate* st) { FORWARD(inner_fmi2FreeFMUstate(S->inner, st)); }
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t* n) { FORWARD(inner_fmi2SerializedFMUstateSize(S->inner, st, n)); }
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[], size_t n) { FORWARD(inner_fmi2SerializeFMUstate(S->inner, st, b, n)); }
@@ -236,6 +606,12 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
     FORWARD(inner_fmi2GetRealOutputDerivatives(S->inner, vr, n, o, v));
 }
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet) {
+    if (S->fast) {
+        int gil = py.gil_ensure();
+        fmi2Status status = fast_step(S, t, h);
+        py.gil_release(gil);
+        return status;
+    }
     FORWARD(inner_fmi2DoStep(S->inner, t, h, noSet));
 }
 fmi2Status fmi2CancelStep(fmi2Component c) { FORWARD(inner_fmi2CancelStep(S->inner)); }
