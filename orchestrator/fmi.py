@@ -6,14 +6,17 @@ failed status into :class:`~flexlink.orchestrator.errors.FmuCallError` with the
 instance name, the time, the call and what the FMU logged (fmpy's ``_call`` is
 the model). The life-cycle calls go through fmpy's ``FMU2Slave``; the per-step
 calls (:meth:`FmuInstance.reader`, :meth:`FmuInstance.writer`,
-:meth:`FmuInstance.step`) call the FMI functions fmpy loaded directly, with
-preallocated ctypes buffers, and check the status themselves.
+:meth:`FmuInstance.step`) call the FMI functions of the library fmpy loaded
+directly, with their arguments converted once into ctypes objects, and check the
+status themselves. They keep the GIL over the call (``ctypes.PyDLL``): the master
+calls one FMU at a time, and a Python FMU takes the GIL back at once, so
+releasing it costs about 0.9 us a call for nothing.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from ctypes import byref
+from ctypes import PyDLL, byref, c_double, c_int, c_size_t, c_void_p
 from typing import Any
 
 import numpy as np
@@ -114,10 +117,16 @@ class FmuInstance:
         self._callbacks = callbacks  # must outlive the instance
         self.call("fmi2Instantiate", lambda: self.slave.instantiate(callbacks=callbacks))
         self._live = True
-        dll = self.slave.dll
+        # The same loaded library, its functions called with the GIL held and no
+        # argtypes: every argument below is a ctypes object already.
+        dll = PyDLL(self.slave.dll._name, handle=self.slave.dll._handle)
         self._get_real = dll.fmi2GetReal
         self._set_real = dll.fmi2SetReal
         self._do_step = dll.fmi2DoStep
+        for function in (self._get_real, self._set_real, self._do_step):
+            function.restype = c_int
+        self._component = c_void_p(self.slave.component)
+        self._step_args = (c_double(), c_double(), c_int(fmi2True))
 
     # ----------------------------------------------------------- status
     def last_message(self) -> str:
@@ -232,10 +241,10 @@ class FmuInstance:
         vrs = (fmi2ValueReference * n)(*[self.variables[v].valueReference for v in names])
         buffer = (fmi2Real * n)()
         view = np.frombuffer(buffer, dtype=np.float64)
-        get, component, check = self._get_real, self.slave.component, self.check
+        get, component, check, count = self._get_real, self._component, self.check, c_size_t(n)
 
         def read() -> None:
-            status = get(component, vrs, n, buffer)
+            status = get(component, vrs, count, buffer)
             if status:
                 check("fmi2GetReal", status)
 
@@ -247,11 +256,12 @@ class FmuInstance:
         vrs = (fmi2ValueReference * n)(*[self.variables[v].valueReference for v in names])
         buffer = (fmi2Real * n)()
         view = np.frombuffer(buffer, dtype=np.float64)
-        set_real, component, check = self._set_real, self.slave.component, self.check
+        set_real, component, check = self._set_real, self._component, self.check
+        count = c_size_t(n)
         what = f"fmi2SetReal({', '.join(names)})"
 
         def write() -> None:
-            status = set_real(component, vrs, n, buffer)
+            status = set_real(component, vrs, count, buffer)
             if status:
                 check(what, status)
 
@@ -260,7 +270,10 @@ class FmuInstance:
     def step(self, t: float, h: float) -> None:
         """``fmi2DoStep(t, h)``."""
         self.time = t
-        status = self._do_step(self.slave.component, t, h, fmi2True)
+        current, size, no_set = self._step_args
+        current.value = t
+        size.value = h
+        status = self._do_step(self._component, current, size, no_set)
         if status:
             self.check("fmi2DoStep", status)
         self.time = t + h
