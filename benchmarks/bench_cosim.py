@@ -16,7 +16,12 @@ the shell, as a user pays it:
   (``flexlink export --master jacobi``), whole process, against flexlink running the
   same schedule and parameter set (``flexlink cosim run --master jacobi``).
 
-The FMU builds are cached before the first round and excluded.
+The FMU builds are cached before the first round and excluded. The commands run
+with ``PYTHONDONTWRITEBYTECODE`` cleared, whatever the calling shell sets: an
+installed flexlink has its byte-code written (pip compiles a wheel's modules, and an
+editable install writes them on first import), as numpy and fmpy have theirs; with
+the variable set, every run would compile flexlink's ~60 modules again (~0.1 s)
+and the floor would not.
 """
 
 from __future__ import annotations
@@ -72,6 +77,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         env = {**os.environ, "FLEXLINK_CACHE": str(tmp / "cache")}
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
         out = str(tmp / "run")
         _wall([*FLEXLINK, "fmus", "build", "--out", str(tmp / "fmus")], env)  # warm the cache
         _wall([*FLEXLINK, "cosim", "run", "--rerun", "off", "--out", out], env)
@@ -108,7 +114,8 @@ def main() -> None:
     steps = round(SIMULATED / STEP)
     loop, reference = statistics.median(loops), statistics.median(references)
     print(f"default job: FSMC + observer, two-mode plant, {SIMULATED:g} s at {STEP * 1e3:g} ms "
-          f"({steps} steps); medians of {args.repeats} interleaved rounds, whole processes")
+          f"({steps} steps); medians of {args.repeats} interleaved rounds, whole processes"
+          " (byte-code written, as installed)")
     print(f"  cosim run --rerun off            {m['off']:7.3f} s   real-time factor "
           f"{SIMULATED / m['off']:5.1f}x")
     print(f"  cosim run --rerun save           {m['save']:7.3f} s   "
