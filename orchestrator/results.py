@@ -6,12 +6,14 @@ round-trips). :class:`ResultsWriter` streams the rows to disk block by block, so
 a run of any length holds only one block in memory; the same inputs give
 byte-identical files. The rows are formatted and written by a helper process
 (:mod:`~flexlink.orchestrator.results_process`) on the machine's other core, so a
-run does not pay for the formatting in its loop.
+run does not pay for the formatting in its loop. ``FLEXLINK_RESULTS_PROCESS=0`` (or
+a Python without ``sys.executable``) formats them in the run's process instead.
 """
 
 from __future__ import annotations
 
 import errno
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -41,12 +43,16 @@ class ResultsWriter(Observer):
     ----------
     path : Path
         The file (created or replaced).
-    in_process : bool
+    in_process : bool, optional
         Format and write the rows in this process instead (a result written at once).
+        By default only where no writer process can be started (see the module).
     """
 
-    def __init__(self, path: Path, in_process: bool = False) -> None:
+    def __init__(self, path: Path, in_process: bool | None = None) -> None:
         self.path = Path(path)
+        if in_process is None:
+            in_process = (os.environ.get("FLEXLINK_RESULTS_PROCESS", "1") == "0"
+                          or not sys.executable)
         self.in_process = in_process
         self._fh = None
         self._process: subprocess.Popen | None = None

@@ -130,3 +130,13 @@ def test_the_writer_process_reports_a_failed_write(tmp_path):
     assert proc.returncode == results_process.WRITE_FAILED
     number, message = proc.stderr.decode().strip().split("\t")
     assert int(number) == errno.ENOSPC and "space" in message
+
+
+def test_the_environment_can_keep_the_rows_in_the_run_process(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLEXLINK_RESULTS_PROCESS", "0")
+    writer = ResultsWriter(tmp_path / "results.csv")
+    writer.start(["a"])
+    writer.block(np.array([0.0, 0.5]), np.array([[1.0], [-0.25]]))
+    assert writer._process is None
+    writer.close()
+    assert (tmp_path / "results.csv").read_text() == '"time","a"\n0,1\n0.5,-0.25\n'
