@@ -90,11 +90,27 @@ class Port:
         if not entries:
             return _nothing
         write, view = self.participant.writer([name for name, _, _ in entries])
-        columns = np.array([column for _, column, _ in entries], dtype=np.intp)
+        columns = [column for _, column, _ in entries]
+        # The cheapest copy for the shape of the columns (one, a run, any): a
+        # per-step ``np.take`` through numpy's wrapper costs ten times a scalar copy.
+        if len(columns) == 1:
+            column = columns[0]
 
-        def set_from(row: np.ndarray) -> None:
-            np.take(row, columns, out=view)
-            write()
+            def set_from(row: np.ndarray) -> None:
+                view[0] = row[column]
+                write()
+        elif columns == list(range(columns[0], columns[0] + len(columns))):
+            run = slice(columns[0], columns[0] + len(columns))
+
+            def set_from(row: np.ndarray) -> None:
+                view[:] = row[run]
+                write()
+        else:
+            indices = np.array(columns, dtype=np.intp)
+
+            def set_from(row: np.ndarray) -> None:
+                row.take(indices, out=view)
+                write()
 
         return set_from
 

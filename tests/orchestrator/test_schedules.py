@@ -9,7 +9,7 @@ from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.metrics import Summary, summarise
 from flexlink.orchestrator.observers import Observer
-from flexlink.orchestrator.schedules import Jacobi, Schedule, schedule_named
+from flexlink.orchestrator.schedules import Jacobi, Port, Schedule, schedule_named
 from flexlink.orchestrator.system import preset
 
 
@@ -109,3 +109,28 @@ def test_schedules_by_name():
     assert schedule_named("gauss-seidel").name == "gauss-seidel"
     with pytest.raises(ValueError, match="master = 'parallel': allowed: gauss-seidel, jacobi"):
         schedule_named("parallel")
+
+
+class _Inputs:
+    """A participant that records the values each write hands it."""
+
+    name = "p"
+
+    def __init__(self):
+        self.seen = []
+
+    def writer(self, names):
+        view = np.full(len(names), np.nan)
+        return (lambda: self.seen.append(view.tolist())), view
+
+
+@pytest.mark.parametrize("columns", [[3], [2, 3, 4], [5, 0, 3], [1, 2, 4]])
+def test_a_writer_sets_the_inputs_from_their_columns_of_the_row(columns):
+    participant = _Inputs()
+    port = Port(participant, [], slice(0, 0), [], 0)
+    set_from = port.writer([(f"u{i}", c, 0) for i, c in enumerate(columns)])
+    for k in range(3):
+        row = np.arange(6.0) + 10.0 * k
+        set_from(row)
+        assert participant.seen[-1] == [row[c] for c in columns]
+    assert len(participant.seen) == 3
