@@ -3,7 +3,9 @@
 It handles SIGINT, SIGTERM and SIGHUP from the first moment of the process
 (``cosim run`` defers them to its next step, ``sweep`` to its next check; elsewhere
 they act at once), makes
-a file size limit an ordinary write error instead of a kill (SIGXFSZ), and turns
+a file size limit an ordinary write error instead of a kill (SIGXFSZ), starts
+the Rerun recording process of a ``cosim run`` that records before importing
+anything else (:mod:`~flexlink.orchestrator.rerun_process`), and turns
 an unexpected exception into one line and exit code 1 (``FLEXLINK_DEBUG=1``
 shows the traceback).
 """
@@ -28,6 +30,10 @@ def main() -> None:
                     or sys.argv[1:2] in (["sweep"], ["paper"]))
     if hasattr(signal, "SIGXFSZ"):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    from flexlink.orchestrator import rerun_process
+
+    if rerun_process.rerun_wanted(sys.argv[1:]):
+        rerun_process.prestart()  # rerun's import then overlaps all of the set-up
     try:
         import click
 

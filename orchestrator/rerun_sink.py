@@ -25,6 +25,7 @@ from urllib.parse import urlparse
 
 import numpy as np
 
+from . import rerun_process
 from .observers import Observer
 from .rerun_recording import (
     BEAM_COLOURS,
@@ -57,21 +58,12 @@ def _warn_stderr(message: str) -> None:
     print(f"Warning: {message}", file=sys.stderr)
 
 
-_PRESTARTED: list[subprocess.Popen] = []
-
-
-def _spawn() -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "flexlink.orchestrator.rerun_recording"],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
-
-
 def prestart() -> None:
     """Start the recording process now, before the run is set up: importing rerun
     (about half a second) then overlaps the FMUs' loading instead of following the
-    run. The next :class:`RerunSink` takes it; unused, it ends with this process."""
-    if not _PRESTARTED:
-        _PRESTARTED.append(_spawn())
+    run. The next :class:`RerunSink` takes it; unused, it ends with this process
+    (:func:`~flexlink.orchestrator.rerun_process.prestart`)."""
+    rerun_process.prestart()
 
 
 def split_url(url: str) -> tuple[str, int]:
@@ -164,7 +156,7 @@ class RerunSink(Observer):
             return
         header = {"mode": mode, "out_dir": str(out_dir), "roles": roles, "theta_d": theta_d,
                   "plant_modes": plant_modes, "url": url, "recording_id": recording_id}
-        self._proc = _PRESTARTED.pop() if _PRESTARTED else _spawn()
+        self._proc = rerun_process.take_prestarted() or rerun_process.spawn()
         self._writer = threading.Thread(target=self._write, name="rerun-sink", daemon=True)
         self._writer.start()
         self._queue.put(frame(HEADER, json.dumps(header).encode()))
