@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -306,6 +305,8 @@ def read_toml(path: Path, what: str = "a system") -> dict[str, Any]:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{where}: is not UTF-8 text (byte {exc.start}); {what} is a "
                           "TOML file") from None
+    import tomllib  # here: a run without a TOML file does not pay for its import
+
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -387,6 +388,8 @@ def parse_parameter_override(text: str) -> tuple[str, str, Any]:
     if not sep or not dot or not inst or not name or not raw.strip():
         raise ConfigError(f"--param {text!r}: expected INSTANCE.NAME=VALUE")
     raw = raw.strip()
+    import tomllib
+
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
