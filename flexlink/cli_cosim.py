@@ -85,10 +85,10 @@ def _warn(message: str) -> None:
 def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
     import json
 
-    from flexlink.orchestrator import rerun_sink
+    from flexlink.orchestrator import rerun_process
     from flexlink.orchestrator.errors import ConfigError
     from flexlink.orchestrator.job import ResultsWriteError, roles_of, run_job
-    from flexlink.orchestrator.rerun_sink import parse_rerun_mode
+    from flexlink.orchestrator.rerun_process import parse_rerun_mode
     from flexlink.orchestrator.run_folder import RunFolder
     from flexlink.orchestrator.scenario import (
         UnusableEnvironmentError,
@@ -103,7 +103,7 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
         problems.append(str(exc))
         mode, url = "off", None
     if mode != "off" and not problems:
-        rerun_sink.prestart()  # rerun's import overlaps the set-up and the run
+        rerun_process.prestart()  # started already, unless called other than by the entry
     if not (math.isfinite(max_output) and max_output > 0):
         problems.append(f"--max-output {max_output!r}: must be a positive number of bytes")
     problems += options.structure_problems()

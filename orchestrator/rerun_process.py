@@ -4,7 +4,9 @@ Importing rerun takes the recording process most of its time (0.6 to 0.9 s on a
 2-core machine, against a default job of about a second): started from the entry
 point, before the command line's own imports, that import overlaps the whole
 set-up of the run instead of following part of it. This module imports nothing but
-``subprocess`` and ``sys`` for that reason. :class:`~flexlink.orchestrator.
+``subprocess`` and ``sys`` for that reason (and ``urllib.parse``, which the
+command line imports anyway): it also says which mode ``--rerun`` asks for,
+which a run that records nothing needs without the sink. :class:`~flexlink.orchestrator.
 rerun_sink.RerunSink` takes the process started here, or starts one.
 """
 
@@ -14,8 +16,13 @@ import atexit
 import subprocess
 import sys
 from collections.abc import Sequence
+from urllib.parse import urlparse
 
-__all__ = ["spawn", "prestart", "take_prestarted", "rerun_wanted"]
+__all__ = ["spawn", "prestart", "take_prestarted", "rerun_wanted", "parse_rerun_mode",
+           "split_url", "DEFAULT_URL"]
+
+#: Where ``--rerun connect`` sends without a URL (the viewer's default).
+DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 
 _PRESTARTED: list[subprocess.Popen] = []
 
@@ -46,13 +53,47 @@ def rerun_wanted(argv: Sequence[str]) -> bool:
     ``connect[=URL]``; not ``off``, not a request for help."""
     if list(argv[:2]) != ["cosim", "run"] or "--help" in argv:
         return False
-    mode = "save"
+    text = "save"
     for i, arg in enumerate(argv):
         if arg == "--rerun" and i + 1 < len(argv):
-            mode = argv[i + 1]
+            text = argv[i + 1]
         elif arg.startswith("--rerun="):
-            mode = arg[len("--rerun="):]
-    return mode.partition("=")[0] in ("save", "spawn", "connect")
+            text = arg[len("--rerun="):]
+    try:
+        return parse_rerun_mode(text)[0] != "off"
+    except ValueError:
+        return False  # the command says so, without a process to stop
+
+
+def parse_rerun_mode(text: str) -> tuple[str, str | None]:
+    """``save``, ``spawn``, ``off``, ``connect`` or ``connect=URL`` -> (mode, url)."""
+    mode, _, url = text.partition("=")
+    if mode not in ("save", "spawn", "connect", "off") or (url and mode != "connect"):
+        raise ValueError(
+            f"--rerun {text!r}: allowed: save, spawn, connect, connect=URL, off")
+    if url:
+        split_url(url)
+    return mode, (url or None)
+
+
+def split_url(url: str) -> tuple[str, int]:
+    """``(host, port)`` of a ``rerun+http://host:port/proxy`` URL.
+
+    Raises
+    ------
+    ValueError
+        If the URL cannot be parsed or its port is out of range, naming it.
+    """
+    try:
+        parsed = urlparse(url.replace("rerun+", "", 1))
+        port = parsed.port
+    except ValueError as exc:
+        raise ValueError(f"--rerun connect={url}: not a URL ({exc}); expected "
+                         f"e.g. {DEFAULT_URL}") from None
+    if parsed.scheme not in ("http", "https") or not parsed.hostname:
+        raise ValueError(f"--rerun connect={url}: expected rerun+http://HOST:PORT/proxy, "
+                         f"e.g. {DEFAULT_URL}")
+    return parsed.hostname, port or 9876
 
 
 @atexit.register

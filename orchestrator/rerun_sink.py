@@ -21,12 +21,12 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from urllib.parse import urlparse
 
 import numpy as np
 
 from . import rerun_process
 from .observers import Observer
+from .rerun_process import DEFAULT_URL, parse_rerun_mode, split_url
 from .rerun_recording import (
     BEAM_COLOURS,
     BEAM_EXAGGERATION,
@@ -46,8 +46,6 @@ __all__ = [
     "viewer_reachable", "split_url", "CLOSE_TIMEOUT", "prestart",
 ]
 
-#: Where ``--rerun connect`` sends without a URL (the viewer's default).
-DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
 #: How long the recording may take to finish after the run [s].
 CLOSE_TIMEOUT = 10.0
 #: The HTTP/2 connection preface and an empty SETTINGS frame (RFC 9113, 3.4).
@@ -64,26 +62,6 @@ def prestart() -> None:
     run. The next :class:`RerunSink` takes it; unused, it ends with this process
     (:func:`~flexlink.orchestrator.rerun_process.prestart`)."""
     rerun_process.prestart()
-
-
-def split_url(url: str) -> tuple[str, int]:
-    """``(host, port)`` of a ``rerun+http://host:port/proxy`` URL.
-
-    Raises
-    ------
-    ValueError
-        If the URL cannot be parsed or its port is out of range, naming it.
-    """
-    try:
-        parsed = urlparse(url.replace("rerun+", "", 1))
-        port = parsed.port
-    except ValueError as exc:
-        raise ValueError(f"--rerun connect={url}: not a URL ({exc}); expected "
-                         f"e.g. {DEFAULT_URL}") from None
-    if parsed.scheme not in ("http", "https") or not parsed.hostname:
-        raise ValueError(f"--rerun connect={url}: expected rerun+http://HOST:PORT/proxy, "
-                         f"e.g. {DEFAULT_URL}")
-    return parsed.hostname, port or 9876
 
 
 def viewer_reachable(url: str, timeout: float = 0.5) -> bool:
@@ -103,17 +81,6 @@ def viewer_reachable(url: str, timeout: float = 0.5) -> bool:
     except OSError:
         return False
     return len(reply) >= 4 and reply[3] == 4  # frame type 4: SETTINGS
-
-
-def parse_rerun_mode(text: str) -> tuple[str, str | None]:
-    """``save``, ``spawn``, ``off``, ``connect`` or ``connect=URL`` -> (mode, url)."""
-    mode, _, url = text.partition("=")
-    if mode not in ("save", "spawn", "connect", "off") or (url and mode != "connect"):
-        raise ValueError(
-            f"--rerun {text!r}: allowed: save, spawn, connect, connect=URL, off")
-    if url:
-        split_url(url)
-    return mode, (url or None)
 
 
 class RerunSink(Observer):
