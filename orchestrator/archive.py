@@ -5,19 +5,24 @@ An ``.fmu`` is extracted into ``<cache>/unpacked/<sha256 of the file>/`` (the
 cache of :func:`flexlink.fmus.native.default_cache_dir`) the first time it is
 used, atomically (a concurrent run either sees the whole folder or makes its
 own), and reused by every later run: nothing is left in the temp directory.
-Within one process an archive is opened once per path and content.
+Within one process an archive is opened once per path and content; across
+processes its parsed model description is kept beside the extracted folder
+(pickled, per fmpy version), so a run reads a small file instead of importing
+lxml and parsing the XML (about 30 ms of a run's start for three FMUs).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import pickle
 import shutil
 import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import fmpy
 from fmpy import read_model_description
 from fmpy.model_description import ModelDescription
 
@@ -91,6 +96,27 @@ def _extract(path: Path, digest: str, root: Path) -> Path:
     return target
 
 
+def _description(unzipdir: Path) -> ModelDescription:
+    """The parsed ``modelDescription.xml`` of an extracted FMU, from its pickle if a
+    run made one with this fmpy (the folder's name is the file's digest: its
+    contents never change), else parsed and pickled for the next run."""
+    kept = unzipdir.with_name(f"{unzipdir.name}.description-fmpy-{fmpy.__version__}.pickle")
+    try:
+        description = pickle.loads(kept.read_bytes())
+        if isinstance(description, ModelDescription):
+            return description
+    except Exception:  # noqa: BLE001 - absent, partial or foreign: parse again
+        pass
+    description = read_model_description(str(unzipdir / "modelDescription.xml"))
+    staging = kept.with_name(f".{kept.name}.{os.getpid()}")
+    try:
+        staging.write_bytes(pickle.dumps(description, protocol=pickle.HIGHEST_PROTOCOL))
+        os.replace(staging, kept)  # atomic: a concurrent run reads all of it or none
+    except OSError:  # a read-only cache: parse every time
+        staging.unlink(missing_ok=True)
+    return description
+
+
 def open_fmu(path: Path | str, cache_root: Path | None = None) -> FmuArchive:
     """The archive at ``path``, extracted into the cache if it is not there yet.
 
@@ -115,7 +141,7 @@ def open_fmu(path: Path | str, cache_root: Path | None = None) -> FmuArchive:
     if archive is None:
         digest = file_sha256(path)
         unzipdir = _extract(path, digest, Path(cache_root) if cache_root else unpack_dir())
-        description = read_model_description(str(unzipdir / "modelDescription.xml"))
+        description = _description(unzipdir)
         archive = FmuArchive(path, description, unzipdir, digest)
         _OPENED[key] = archive
     return archive
