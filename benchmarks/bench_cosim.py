@@ -3,7 +3,9 @@
 Run: ``python benchmarks/bench_cosim.py [--repeats N]``. Every figure is a median
 of ``N`` rounds; in each round every command runs once, in turn (interleaved, so a
 drift of the machine's speed hits all of them alike), each as a whole process from
-the shell, as a user pays it:
+the shell, as a user pays it. Each ratio is printed twice: of the medians, and as
+the median (and range) of the ratios of the two commands run one after the other
+in each round ("paired"), which a drift between rounds does not move:
 
 - the default job, ``flexlink cosim run --rerun off`` and ``--rerun save``, whole
   process; its loop (µs per step, from the run's own ``summary.json``) and the
@@ -11,7 +13,7 @@ the shell, as a user pays it:
 - its start-up, ``flexlink cosim run --rerun off --stop 0.001``;
 - the floor of any Python master on fmpy: ``python -c "import numpy, fmpy"``;
 - the hand-written in-process reference runner on the same scenario (the same slave
-  objects, no FMI), its loop only;
+  objects, no FMI), its loop only, run right after ``--rerun off`` in each round;
 - libcosim (OSP, C++) running the same closed loop exported as an SSP
   (``flexlink export --master jacobi``), whole process, against flexlink running the
   same schedule and parameter set (``flexlink cosim run --master jacobi``).
@@ -109,8 +111,14 @@ def main() -> None:
                 if name == "off":
                     loops.append(json.loads((Path(out) / "summary.json").read_text())
                                  ["loop_time"])
-            references.append(_reference_loop())
+                    references.append(_reference_loop())  # at once: the same machine speed
     m = {name: statistics.median(values) for name, values in walls.items()}
+
+    def paired(a: list[float], b: list[float]) -> str:
+        """The median and range of the ratios a/b round by round (drift cancels)."""
+        ratios = sorted(x / y for x, y in zip(a, b, strict=True))
+        return f"paired {statistics.median(ratios):4.2f} ({ratios[0]:4.2f}-{ratios[-1]:4.2f})"
+
     steps = round(SIMULATED / STEP)
     loop, reference = statistics.median(loops), statistics.median(references)
     print(f"default job: FSMC + observer, two-mode plant, {SIMULATED:g} s at {STEP * 1e3:g} ms "
@@ -119,18 +127,22 @@ def main() -> None:
     print(f"  cosim run --rerun off            {m['off']:7.3f} s   real-time factor "
           f"{SIMULATED / m['off']:5.1f}x")
     print(f"  cosim run --rerun save           {m['save']:7.3f} s   "
-          f"{100 * (m['save'] / m['off'] - 1):+5.1f} % over --rerun off")
+          f"{100 * (m['save'] / m['off'] - 1):+5.1f} % over --rerun off; "
+          f"{paired(walls['save'], walls['off'])}")
     print(f"  start-up (--stop 0.001)          {m['startup']:7.3f} s   "
-          f"{m['startup'] / m['floor']:4.2f}x the floor")
+          f"{m['startup'] / m['floor']:4.2f}x the floor; "
+          f"{paired(walls['startup'], walls['floor'])}")
     print(f"  floor: python -c 'import numpy, fmpy' {m['floor']:7.3f} s")
     print(f"  loop (summary.json loop_time)    {loop:7.3f} s   {loop / steps * 1e6:6.1f} us/step"
           f"   {SIMULATED / loop:5.1f}x real time")
     print(f"  reference runner loop (no FMI)   {reference:7.3f} s   "
-          f"{reference / steps * 1e6:6.1f} us/step   loop / reference = {loop / reference:4.2f}")
+          f"{reference / steps * 1e6:6.1f} us/step   loop / reference = {loop / reference:4.2f}; "
+          f"{paired(loops, references)}")
     if peers:
         print(f"  cosim run --master jacobi        {m['jacobi']:7.3f} s")
         print(f"  libcosim, the exported SSP       {m['libcosim']:7.3f} s   "
-              f"flexlink / libcosim = {m['jacobi'] / m['libcosim']:4.2f}")
+              f"flexlink / libcosim = {m['jacobi'] / m['libcosim']:4.2f}; "
+              f"{paired(walls['jacobi'], walls['libcosim'])}")
 
 
 if __name__ == "__main__":
