@@ -118,39 +118,38 @@ def test_many_held_sets_keep_the_last_value(plant_fmu):
     slow.free()
 
 
-@pytest.mark.parametrize("on", [True, False])
-def test_refused_sets_fail_at_once(plant_fmu, on):
-    """An output is not held: its fmi2SetReal fails on the call itself, named."""
-    inst = plant(plant_fmu, on)
-    run(inst, range(5))
-    with pytest.raises(FMICallException) as err:
-        inst.slave.setReal([inst.vr["theta"]], [0.1])
-    assert err.value.status == 3
-    assert "theta is an output: it cannot be set" in inst.messages[-1][1]
-    inst.slave.freeInstance()
+def _set_an_output(inst):
+    inst.slave.setReal([inst.vr["theta"]], [0.1])
+
+
+def _step(size):
+    return lambda inst: inst.slave.doStep(5 * STEP, size)
+
+
+#: A call that fails: what is done before it, the call, the slave's message.
+FAILURES = {
+    # an output is not held: its fmi2SetReal fails on the call itself, named
+    "an output set": (None, _set_an_output, "theta is an output: it cannot be set"),
+    "a non-finite input": (lambda inst: inst.set(tau=math.inf), _step(STEP),
+                           "input tau = inf: must be finite"),
+    "a negative step": (None, _step(-STEP),
+                        "communication step size = -0.001: must be finite and > 0"),
+}
 
 
 @pytest.mark.parametrize("on", [True, False])
-def test_a_non_finite_input_fails_the_step_that_uses_it(plant_fmu, on):
+@pytest.mark.parametrize("case", list(FAILURES))
+def test_a_failed_call_is_fmi2error_with_the_slaves_message(plant_fmu, on, case):
+    before, call, message = FAILURES[case]
     inst = plant(plant_fmu, on)
     run(inst, range(5))
-    inst.set(tau=math.inf)
+    if before is not None:
+        before(inst)
     with pytest.raises(FMICallException) as err:
-        inst.slave.doStep(5 * STEP, STEP)
-    assert err.value.status == 3
-    assert "input tau = inf: must be finite" in inst.messages[-1][1]
-    inst.slave.freeInstance()
-
-
-@pytest.mark.parametrize("on", [True, False])
-def test_an_error_in_a_step_reaches_the_logger(plant_fmu, on):
-    inst = plant(plant_fmu, on)
-    run(inst, range(5))
-    with pytest.raises(FMICallException) as err:
-        inst.slave.doStep(5 * STEP, -STEP)
+        call(inst)
     assert err.value.status == 3
     assert inst.messages[-1][0] == 3
-    assert "communication step size = -0.001: must be finite and > 0" in inst.messages[-1][1]
+    assert message in inst.messages[-1][1]
     inst.slave.freeInstance()
 
 
