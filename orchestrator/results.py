@@ -45,7 +45,8 @@ class ResultsWriter(Observer):
         The file (created or replaced).
     in_process : bool, optional
         Format and write the rows in this process instead (a result written at once).
-        By default only where no writer process can be started (see the module).
+        By default only where no writer process can be started (see the module, and
+        a failed start, e.g. at a process limit).
     """
 
     def __init__(self, path: Path, in_process: bool | None = None) -> None:
@@ -65,12 +66,16 @@ class ResultsWriter(Observer):
             return
         self._fh.flush()
         fd = self._fh.fileno()
-        # Its own session: a Ctrl-C at the terminal reaches the run, which stops
-        # and closes the pipe, and never the writer, which would lose rows.
-        self._process = subprocess.Popen(
-            [sys.executable, "-I", results_process.__file__, str(fd), str(self._width)],
-            stdin=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(fd,),
-            start_new_session=True)
+        try:
+            # Its own session: a Ctrl-C at the terminal reaches the run, which stops
+            # and closes the pipe, and never the writer, which would lose rows.
+            self._process = subprocess.Popen(
+                [sys.executable, "-I", results_process.__file__, str(fd), str(self._width)],
+                stdin=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(fd,),
+                start_new_session=True)
+        except OSError:  # no process to be had (a process limit): the rows stay here
+            self.in_process = True
+            return
         self._fh.close()
         self._fh = None
 

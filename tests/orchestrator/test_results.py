@@ -140,3 +140,16 @@ def test_the_environment_can_keep_the_rows_in_the_run_process(tmp_path, monkeypa
     assert writer._process is None
     writer.close()
     assert (tmp_path / "results.csv").read_text() == '"time","a"\n0,1\n0.5,-0.25\n'
+
+
+def test_a_writer_process_that_cannot_start_leaves_the_rows_in_the_run(tmp_path, monkeypatch):
+    def refused(*args, **kwargs):
+        raise BlockingIOError(errno.EAGAIN, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(subprocess, "Popen", refused)
+    writer = ResultsWriter(tmp_path / "results.csv")
+    writer.start(["a"])
+    writer.block(np.array([0.0, 1e-3]), np.array([[2.0], [3.0]]))
+    writer.close()
+    assert writer.in_process
+    assert (tmp_path / "results.csv").read_text() == '"time","a"\n0,2\n0.001,3\n'
