@@ -17,6 +17,7 @@ from pathlib import Path
 import click
 
 from flexlink.cli_scenario import fail, options_from, scenario_options
+from flexlink.orchestrator.rerun_process import DEFAULT_MODE
 
 __all__ = ["cosim_run", "size_problem", "output_size", "human_bytes", "MAX_OUTPUT"]
 
@@ -63,7 +64,7 @@ def size_problem(estimate: float, limit: float, folder: Path, what: str) -> str 
 @scenario_options
 @click.option("--out", "out_dir", type=click.Path(path_type=Path),
               default=Path("runs/latest"), show_default=True, help="Output folder.")
-@click.option("--rerun", "rerun", default="save", show_default=True,
+@click.option("--rerun", "rerun", default=DEFAULT_MODE, show_default=True,
               metavar="save|spawn|connect[=URL]|off", help="Where to stream the signals.")
 @click.option("--max-output", type=float, default=MAX_OUTPUT, show_default=True,
               help="Refuse a run whose results would exceed this many bytes.")

@@ -19,7 +19,10 @@ from collections.abc import Sequence
 from urllib.parse import urlparse
 
 __all__ = ["spawn", "prestart", "take_prestarted", "rerun_wanted", "parse_rerun_mode",
-           "split_url", "DEFAULT_URL"]
+           "split_url", "DEFAULT_URL", "DEFAULT_MODE"]
+
+#: What ``cosim run`` records to without ``--rerun``.
+DEFAULT_MODE = "save"
 
 #: Where ``--rerun connect`` sends without a URL (the viewer's default).
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
@@ -53,7 +56,7 @@ def rerun_wanted(argv: Sequence[str]) -> bool:
     ``connect[=URL]``; not ``off``, not a request for help."""
     if list(argv[:2]) != ["cosim", "run"] or "--help" in argv:
         return False
-    text = "save"
+    text = DEFAULT_MODE
     for i, arg in enumerate(argv):
         if arg == "--rerun" and i + 1 < len(argv):
             text = argv[i + 1]

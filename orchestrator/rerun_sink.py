@@ -43,7 +43,7 @@ from .rerun_recording import (
 __all__ = [
     "RerunSink", "BEAM_EXAGGERATION", "BEAM_FRAME_INTERVAL", "BEAM_VIEW_HALF_WIDTH",
     "BEAM_COLOURS", "DEFAULT_URL", "parse_rerun_mode", "blueprint_for",
-    "viewer_reachable", "split_url", "CLOSE_TIMEOUT", "prestart",
+    "viewer_reachable", "split_url", "CLOSE_TIMEOUT",
 ]
 
 #: How long the recording may take to finish after the run [s].
@@ -54,14 +54,6 @@ _HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0,
 
 def _warn_stderr(message: str) -> None:
     print(f"Warning: {message}", file=sys.stderr)
-
-
-def prestart() -> None:
-    """Start the recording process now, before the run is set up: importing rerun
-    (about half a second) then overlaps the FMUs' loading instead of following the
-    run. The next :class:`RerunSink` takes it; unused, it ends with this process
-    (:func:`~flexlink.orchestrator.rerun_process.prestart`)."""
-    rerun_process.prestart()
 
 
 def viewer_reachable(url: str, timeout: float = 0.5) -> bool:

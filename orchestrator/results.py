@@ -85,7 +85,7 @@ class ResultsWriter(Observer):
             self._fh.write(results_process.format_rows(rows.ravel().tolist(), self._width))
             return
         try:
-            self._process.stdin.write(rows.tobytes())
+            self._process.stdin.write(rows)  # its bytes, C order
             self._process.stdin.flush()
         except BrokenPipeError:
             raise self._end_process() or OSError(
@@ -137,4 +137,3 @@ def write_csv(path: Path, result) -> None:
             writer.block(result.time, result.values)
     finally:
         writer.close()
-
