@@ -16,7 +16,8 @@ Modules: :mod:`.spec` (axes, grid and samples, the ``[sweep]`` table),
 :mod:`.worker` (one point on a Dask worker, FMU instances reused),
 :mod:`.engine` (the cluster, submission, rows as points finish),
 :mod:`.output` (``sweep.csv``, ``sweep.json``, kept run folders, resume),
-:mod:`.progress` (the progress bar).
+:mod:`.progress` (the progress bar),
+:mod:`.worker_logs` (the shutdown race left out of a local cluster's logs).
 """
 
 from .engine import SchedulerError, SweepResult, dask_client, default_workers, run_sweep

@@ -13,7 +13,8 @@ the folder is written with the rows so far.
 
 The local cluster's worker processes are started with SIGINT blocked, so the
 Ctrl-C a terminal sends to its whole process group reaches only the sweep
-process, which then stops the workers itself.
+process, which then stops the workers itself, and their logs leave out the
+heartbeat that every shutdown races (:mod:`.worker_logs`).
 """
 
 from __future__ import annotations
@@ -166,6 +167,9 @@ def dask_client(workers: int | None = None, scheduler: str | None = None,
                                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
         client = Client(cluster)
     try:
+        from .worker_logs import QuietShutdownPlugin
+
+        client.register_plugin(QuietShutdownPlugin())
         yield client, f"local: {n} worker process{'es' if n != 1 else ''}, 1 thread each"
     finally:
         client.close()
