@@ -25,10 +25,11 @@ messages on stdin (:func:`serve`) and reports warnings, one per line, on stdout.
 from __future__ import annotations
 
 import json
+import os
+import select
 import struct
 import sys
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 
@@ -57,6 +58,10 @@ _BEAM_POINTS = 41
 #: Message kinds between the sink and this process (1 byte, then 8 bytes of length).
 HEADER, COLUMNS, BLOCK, END = b"H", b"C", b"B", b"E"
 _FRAME = struct.Struct("<cQ")
+#: Bytes asked of the pipe at a time.
+_READ_SIZE = 1 << 16
+#: At most this many bytes of waiting blocks go to rerun as one.
+_COALESCED_BYTES = 16 << 20
 
 
 def frame(kind: bytes, payload: bytes = b"") -> bytes:
@@ -312,42 +317,84 @@ def blueprint_for(roles: dict[str, str], columns: list[str], length: float | Non
     return rrb.Blueprint(layout, collapse_panels=True)
 
 
-def _read(stream: BinaryIO, size: int) -> bytes:
-    data = stream.read(size)
-    if len(data) != size:
-        raise EOFError("the sink closed the stream")
-    return data
+class _Frames:
+    """The messages on a file descriptor, and whether another one is waiting already."""
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._buffer = bytearray()
+
+    def _fill(self, size: int) -> None:
+        while len(self._buffer) < size:
+            chunk = os.read(self._fd, max(_READ_SIZE, size - len(self._buffer)))
+            if not chunk:
+                raise EOFError("the sink closed the stream")
+            self._buffer += chunk
+
+    def next(self) -> tuple[bytes, bytes]:
+        """The next message's kind and payload (waits for it)."""
+        self._fill(_FRAME.size)
+        kind, size = _FRAME.unpack_from(self._buffer)
+        self._fill(_FRAME.size + size)
+        payload = bytes(self._buffer[_FRAME.size:_FRAME.size + size])
+        del self._buffer[:_FRAME.size + size]
+        return kind, payload
+
+    def waiting(self) -> bool:
+        """Whether part of another message is here or on its way (no wait)."""
+        return bool(self._buffer) or bool(select.select([self._fd], [], [], 0.0)[0])
 
 
-def serve(stream: BinaryIO, warn=print) -> None:
-    """Record what the sink sends on ``stream``: a header, the columns, blocks, the end.
+def serve(fd: int, warn=print) -> str | None:
+    """Record what the sink sends on the file descriptor ``fd``: a header, the columns,
+    blocks, the end; the recording's mode (None without a header).
 
     The header (JSON) says where the recording goes (``mode``, ``out_dir``, ``url``)
     and what it shows (``roles``, ``theta_d``, ``plant_modes``, ``recording_id``); a
-    block is an ``.npy`` array whose first column is the time.
+    block is an array of float64 rows whose first column is the time. Blocks that are
+    already waiting when one arrives (this process fell behind the run, as it does
+    while rerun is still being imported) are sent to rerun as one: each block costs
+    rerun about 6 ms whatever its length.
     """
+    frames = _Frames(fd)
     recording = None
+    mode = None
+    pending: list[bytes] = []
+
+    def send_pending() -> None:
+        if pending:
+            data = np.frombuffer(b"".join(pending), dtype=np.float64).reshape(
+                -1, len(recording.columns) + 1)
+            pending.clear()
+            recording.block(data[:, 0], data[:, 1:])
+
     try:
         while True:
-            kind, size = _FRAME.unpack(_read(stream, _FRAME.size))
-            payload = _read(stream, size)
+            kind, payload = frames.next()
+            if kind == BLOCK and recording is not None:
+                pending.append(payload)
+                if frames.waiting() and sum(map(len, pending)) < _COALESCED_BYTES:
+                    continue
+                send_pending()
+                continue
+            if recording is not None:
+                send_pending()
             if kind == HEADER:
                 h = json.loads(payload)
                 recording = Recording(h["mode"], Path(h["out_dir"]), h["roles"], h["theta_d"],
                                       h["plant_modes"], h["url"], h["recording_id"], warn)
+                mode = h["mode"]
             elif kind == COLUMNS and recording is not None:
                 recording.start(json.loads(payload))
-            elif kind == BLOCK and recording is not None:
-                data = np.frombuffer(payload, dtype=np.float64).reshape(
-                    -1, len(recording.columns) + 1)
-                recording.block(data[:, 0], data[:, 1:])
             elif kind == END:
                 break
     except EOFError:
         pass  # the run ended without saying so: keep what was recorded
     finally:
         if recording is not None:
+            send_pending()
             recording.close()
+    return mode
 
 
 def _main() -> None:
@@ -356,7 +403,13 @@ def _main() -> None:
     def warn(message: str) -> None:
         print(message, flush=True)
 
-    serve(sys.stdin.buffer, warn)
+    if serve(sys.stdin.fileno(), warn) == "save":
+        # close() flushed the .rrd to its file; the interpreter's teardown of rerun,
+        # pyarrow and numpy (0.15-0.19 s on a 2-core machine) would only keep the run,
+        # which waits for this process, from ending.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
 
 
 if __name__ == "__main__":
