@@ -30,7 +30,7 @@ def compile_shim(workdir: Path) -> bytes:
     out = workdir / "shim.so"
     cmd = [
         "cc", "-shared", "-fPIC", "-O2", "-Wall", "-I", str(headers),
-        "-o", str(out), str(SHIM_SOURCE), "-ldl",
+        "-o", str(out), str(SHIM_SOURCE), "-ldl", "-pthread",
     ]
     try:
         subprocess.run(cmd, check=True, capture_output=True, text=True)

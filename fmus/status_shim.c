@@ -24,10 +24,15 @@
  * reaches Python; fmi2GetReal and fmi2DoStep call the slave's guarded methods
  * directly. The slave's code and its checks are the same either way; the
  * environment variable FLEXLINK_FMU_FAST_PATH=0 turns the fast path off.
+ *
+ * A host thread that Python did not start (a C master's worker, such as
+ * libcosim's pool) keeps one Python thread state from its first fast call to its
+ * end, instead of one made and freed by every call (below: host threads).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -73,6 +78,7 @@ INNER(fmi2GetStatus) INNER(fmi2GetRealStatus) INNER(fmi2GetIntegerStatus)
 INNER(fmi2GetBooleanStatus) INNER(fmi2GetStringStatus)
 
 static void reset_python_state(void);
+static void forget_kept_states(void);
 
 static int load_failed(const char* why) {
     snprintf(load_error, sizeof(load_error), "%s", why ? why : "unknown error");
@@ -122,6 +128,7 @@ static int load_inner(void) {
  */
 static void reset_python_state(void) {
     if (!inner_lib) return;
+    forget_kept_states();
     void (*reset)(void) = (void (*)(void))dlsym(inner_lib, "finalizePythonInterpreter");
     if (reset) reset();
 }
@@ -200,8 +207,15 @@ static struct {
     void (*err_clear)(void);
     PyObj* (*str)(PyObj*);
     const char* (*utf8)(PyObj*, Py_ssize*);
+    void* (*this_thread_state)(void);
+    void* (*save_thread)(void);
+    void (*restore_thread)(void*);
+    void (*clear_thread_state)(void*);
+    void (*delete_thread_state)(void*);
     PyObj* none;
 } py;
+
+static void make_kept_key(void);
 
 static int load_python_api(void) {
     if (py.loaded) return py.loaded > 0;
@@ -221,10 +235,102 @@ static int load_python_api(void) {
     PYSYM(err_occurred, "PyErr_Occurred") PYSYM(err_fetch, "PyErr_Fetch")
     PYSYM(err_clear, "PyErr_Clear") PYSYM(str, "PyObject_Str")
     PYSYM(utf8, "PyUnicode_AsUTF8AndSize") PYSYM(none, "_Py_NoneStruct")
+    PYSYM(this_thread_state, "PyGILState_GetThisThreadState")
+    PYSYM(save_thread, "PyEval_SaveThread")
+    PYSYM(restore_thread, "PyEval_RestoreThread") PYSYM(clear_thread_state, "PyThreadState_Clear")
+    PYSYM(delete_thread_state, "PyThreadState_Delete")
 #undef PYSYM
     *(void**)(&py.vectorcall) = dlsym(RTLD_DEFAULT, "PyObject_Vectorcall"); /* optional */
     py.loaded = 1;
+    make_kept_key();
     return 1;
+}
+
+/* ---------------------------------------------------------------- host threads
+ * The fast path enters Python with PyGILState_Ensure. In a thread Python did not
+ * start, Ensure makes a thread state and the matching Release frees it, with its
+ * frame stack (an mmap and a munmap): six times a step for a libcosim run of the
+ * default loop, a third of its time. The first fast call in such a thread keeps
+ * one instead (Ensure, then SaveThread: its count stays at 1, so later
+ * Ensure/Release pairs only count). When the thread ends, a thread-specific-data
+ * destructor puts its state on a list, and the next fast call (holding the GIL)
+ * clears and frees it: the destructor never waits for the GIL (a host may join
+ * its threads while it holds the GIL) and never touches Python. Before Python is
+ * finalized or this library unloaded (reset_python_state) the key is deleted, so
+ * no destructor runs later; a state still kept then stays, one per thread at most.
+ */
+typedef struct Ended {
+    void* state;
+    struct Ended* next;
+} Ended;
+
+static pthread_key_t kept_key;
+static int kept_key_made = 0; /* 1: made, 0: not (yet), -1: deleted */
+static pthread_once_t kept_once = PTHREAD_ONCE_INIT;
+static pthread_mutex_t ended_lock = PTHREAD_MUTEX_INITIALIZER;
+static Ended* ended = NULL;
+
+static void thread_ended(void* state) {
+    Ended* e = (Ended*)malloc(sizeof(Ended));
+    if (!e) return; /* one thread state stays */
+    e->state = state;
+    pthread_mutex_lock(&ended_lock);
+    e->next = ended;
+    ended = e;
+    pthread_mutex_unlock(&ended_lock);
+}
+
+static void make_key_once(void) {
+    if (pthread_key_create(&kept_key, thread_ended) == 0) kept_key_made = 1;
+}
+
+static void make_kept_key(void) { pthread_once(&kept_once, make_key_once); }
+
+static void forget_kept_states(void) {
+    if (kept_key_made == 1) {
+        pthread_key_delete(kept_key);
+        kept_key_made = -1;
+    }
+    pthread_mutex_lock(&ended_lock);
+    Ended* e = ended;
+    ended = NULL;
+    pthread_mutex_unlock(&ended_lock);
+    while (e) { /* Python frees the states themselves when it is finalized */
+        Ended* next = e->next;
+        free(e);
+        e = next;
+    }
+}
+
+/* Free the states of the threads that ended (the caller holds the GIL). */
+static void free_ended_states(void) {
+    pthread_mutex_lock(&ended_lock);
+    Ended* e = ended;
+    ended = NULL;
+    pthread_mutex_unlock(&ended_lock);
+    while (e) {
+        Ended* next = e->next;
+        py.clear_thread_state(e->state);
+        py.delete_thread_state(e->state);
+        free(e);
+        e = next;
+    }
+}
+
+/* PyGILState_Ensure for a fast call; a thread without a Python thread state keeps one. */
+static int enter_python(void) {
+    if (kept_key_made == 1 && !py.this_thread_state()) {
+        py.gil_ensure();
+        void* state = py.save_thread();
+        if (pthread_setspecific(kept_key, state) != 0) {
+            /* its end could not be seen: free it now, as without keeping */
+            py.restore_thread(state);
+            py.gil_release(1 /* PyGILState_UNLOCKED */);
+        }
+    }
+    int gil = py.gil_ensure();
+    if (__atomic_load_n(&ended, __ATOMIC_RELAXED)) free_ended_states();
+    return gil;
 }
 
 #define HELD_MAX 64   /* input values held between two calls into Python */
@@ -393,7 +499,7 @@ static fmi2Status fast_step(Shim* s, fmi2Real t, fmi2Real h) {
 /* Hand the held values over before a call that goes through pythonfmu's runtime. */
 static fmi2Status flush_held(Shim* s) {
     if (!s->fast || !s->fast->n_held) return fmi2OK;
-    int gil = py.gil_ensure();
+    int gil = enter_python();
     fmi2Status status = fast_get(s, NULL, 0, NULL);
     py.gil_release(gil);
     return status;
@@ -563,7 +669,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
 }
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     if (S->fast && (n == 0 || (vr && v))) {
-        int gil = py.gil_ensure();
+        int gil = enter_python();
         fmi2Status status = fast_get(S, vr, n, v);
         py.gil_release(gil);
         return status;
@@ -607,7 +713,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 }
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet) {
     if (S->fast) {
-        int gil = py.gil_ensure();
+        int gil = enter_python();
         fmi2Status status = fast_step(S, t, h);
         py.gil_release(gil);
         return status;

@@ -161,3 +161,170 @@ def test_with_the_host_environment_a_c_host_runs_the_fmu(c_host, all_fmus, descr
         instance.free()
     assert want > 0.0
     assert got == want
+
+
+_THREADED_HOST = r"""
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "fmi2Functions.h"
+
+static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                   fmi2String category, fmi2String message, ...) {}
+
+static fmi2SetRealTYPE* set_real;
+static fmi2GetRealTYPE* get_real;
+static fmi2DoStepTYPE* do_step;
+static fmi2Component c;
+static fmi2ValueReference in, out;
+static fmi2Real u;
+static int steps, bad;
+static pthread_mutex_t lock = PTHREAD_MUTEX_INITIALIZER;
+static pthread_cond_t cond = PTHREAD_COND_INITIALIZER;
+static int done, counted;
+
+static void one_step(int k) {
+    bad |= set_real(c, &in, 1, &u);
+    bad |= do_step(c, k * 1e-3, 1e-3, fmi2True);
+}
+
+/* Python's thread states, counted holding the GIL (the calling one included). */
+static int thread_states(void) {
+    int (*ensure)(void) = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+    void (*release)(int) = dlsym(RTLD_DEFAULT, "PyGILState_Release");
+    void* (*main_interp)(void) = dlsym(RTLD_DEFAULT, "PyInterpreterState_Main");
+    void* (*head)(void*) = dlsym(RTLD_DEFAULT, "PyInterpreterState_ThreadHead");
+    void* (*next)(void*) = dlsym(RTLD_DEFAULT, "PyThreadState_Next");
+    int gil = ensure(), n = 0;
+    for (void* t = head(main_interp()); t; t = next(t)) n++;
+    release(gil);
+    return n;
+}
+
+/* pool: every step in one thread, which waits to be counted before it ends */
+static void* pool_worker(void* arg) {
+    for (int k = 0; k < steps; k++) one_step(k);
+    pthread_mutex_lock(&lock);
+    done = 1;
+    pthread_cond_broadcast(&cond);
+    while (!counted) pthread_cond_wait(&cond, &lock);
+    pthread_mutex_unlock(&lock);
+    return NULL;
+}
+
+static void* fresh_worker(void* arg) {
+    one_step((int)(long)arg);
+    return NULL;
+}
+
+/* host BINARY GUID RESOURCES INPUT_VR VALUE OUTPUT_VR STEPS pool|fresh|unload */
+int main(int argc, char** argv) {
+    void* lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    if (!lib || argc != 9) { printf("dlopen failed or bad arguments\n"); return 2; }
+#define GET(name) name##TYPE* name = (name##TYPE*)dlsym(lib, #name)
+    GET(fmi2Instantiate); GET(fmi2SetupExperiment); GET(fmi2EnterInitializationMode);
+    GET(fmi2ExitInitializationMode); GET(fmi2Terminate); GET(fmi2FreeInstance);
+    set_real = dlsym(lib, "fmi2SetReal");
+    get_real = dlsym(lib, "fmi2GetReal");
+    do_step = dlsym(lib, "fmi2DoStep");
+    fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+    c = fmi2Instantiate("host", fmi2CoSimulation, argv[2], argv[3], &callbacks, fmi2False,
+                        fmi2False);
+    if (!c) { printf("fmi2Instantiate returned NULL\n"); return 1; }
+    in = atoi(argv[4]); u = atof(argv[5]); out = atoi(argv[6]); steps = atoi(argv[7]);
+    bad |= fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0);
+    bad |= fmi2EnterInitializationMode(c);
+    bad |= fmi2ExitInitializationMode(c);
+    int before = thread_states(), during = -1;
+    pthread_t t;
+    if (!strcmp(argv[8], "unload")) { /* the library goes while the worker lives on */
+        pthread_create(&t, NULL, pool_worker, NULL);
+        pthread_mutex_lock(&lock);
+        while (!done) pthread_cond_wait(&cond, &lock);
+        pthread_mutex_unlock(&lock);
+        fmi2Terminate(c);
+        fmi2FreeInstance(c);
+        dlclose(lib);
+        pthread_mutex_lock(&lock);
+        counted = 1;
+        pthread_cond_broadcast(&cond);
+        pthread_mutex_unlock(&lock);
+        pthread_join(t, NULL);
+        printf("unloaded 1 status %d\n", bad);
+        return 0;
+    }
+    if (!strcmp(argv[8], "pool")) {
+        pthread_create(&t, NULL, pool_worker, NULL);
+        pthread_mutex_lock(&lock);
+        while (!done) pthread_cond_wait(&cond, &lock);
+        during = thread_states();
+        counted = 1;
+        pthread_cond_broadcast(&cond);
+        pthread_mutex_unlock(&lock);
+        pthread_join(t, NULL);
+    } else {
+        for (long k = 0; k < steps; k++) {
+            pthread_create(&t, NULL, fresh_worker, (void*)k);
+            pthread_join(t, NULL);
+        }
+    }
+    fmi2Real y = 0.0;
+    bad |= get_real(c, &out, 1, &y); /* a fast call from the host's main thread */
+    printf("before %d during %d after %d output %.17g status %d\n", before, during,
+           thread_states(), y, bad);
+    fmi2Terminate(c);
+    fmi2FreeInstance(c);
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def threaded_host(tmp_path_factory) -> Path:
+    import fmpy
+
+    folder = tmp_path_factory.mktemp("threaded-host")
+    (folder / "host.c").write_text(_THREADED_HOST)
+    headers = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run(["cc", "-O1", "-I", str(headers), "-o", str(folder / "host"),
+                    str(folder / "host.c"), "-ldl", "-pthread"], check=True,
+                   capture_output=True)
+    return folder / "host"
+
+
+def _threaded_run(threaded_host, fmu, descriptions, mode: str, steps: int) -> dict:
+    variables = {v.name: v for v in descriptions["plant"].modelVariables}
+    tau, theta = variables["tau"].valueReference, variables["theta"].valueReference
+    proc = _run(threaded_host, fmu, _host_env(), str(tau), "1.0", str(theta), str(steps), mode)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    words = proc.stdout.split()
+    return {words[i]: float(words[i + 1]) for i in range(0, len(words), 2)}
+
+
+@pytest.mark.parametrize("mode", ["pool", "fresh"])
+def test_a_host_thread_keeps_one_python_thread_state_and_frees_it_when_it_ends(
+        threaded_host, c_host, all_fmus, descriptions, mode):
+    """A C master's worker threads (Python did not start them) step the plant: a pool
+    thread keeps one thread state for all its calls, and the state of a thread that
+    ended is freed by the next call; a thread per step leaves none behind. The plant
+    turns exactly as when the host's main thread makes every call."""
+    run = _threaded_run(threaded_host, all_fmus["plant"], descriptions, mode, 40)
+    assert run["status"] == 0
+    assert run["after"] == run["before"]  # nothing left of the host's threads
+    if mode == "pool":
+        assert run["during"] == run["before"] + 1  # the worker's state, kept between calls
+    variables = {v.name: v for v in descriptions["plant"].modelVariables}
+    tau, theta = variables["tau"].valueReference, variables["theta"].valueReference
+    proc = _run(c_host, all_fmus["plant"], _host_env(), str(tau), "1.0", str(theta), "40")
+    words = proc.stdout.split()
+    assert run["output"] == float(words[words.index("output") + 1]) > 0.0
+
+
+def test_a_host_thread_that_outlives_the_unloaded_fmu_ends_cleanly(threaded_host, all_fmus,
+                                                                    descriptions):
+    """The FMU's binary is unloaded while a worker thread that kept a thread state still
+    runs: the thread then ends without calling into the unloaded library."""
+    run = _threaded_run(threaded_host, all_fmus["plant"], descriptions, "unload", 10)
+    assert run == {"unloaded": 1.0, "status": 0.0}
