@@ -168,8 +168,9 @@ static fmi2Status settle(Shim* s, fmi2Status status) {
  * CPython's functions are looked up in the process (RTLD_DEFAULT) once
  * pythonfmu's runtime has loaded, which needs them there too: this binary
  * neither links to libpython nor depends on one Python version's headers, and
- * uses only functions of the stable ABI (plus PyObject_Vectorcall when the
- * Python has it). Objects are opaque pointers; reference counts change only
+ * uses only functions of the stable ABI (plus PyThreadState_DeleteCurrent, and
+ * PyObject_Vectorcall and Py_IsFinalizing or _Py_IsFinalizing when the Python
+ * has them). Objects are opaque pointers; reference counts change only
  * through Py_IncRef and Py_DecRef.
  */
 typedef struct PyObj PyObj;
@@ -211,7 +212,8 @@ static struct {
     void* (*save_thread)(void);
     void (*restore_thread)(void*);
     void (*clear_thread_state)(void*);
-    void (*delete_thread_state)(void*);
+    void (*delete_current)(void);
+    int (*is_finalizing)(void); /* optional */
     PyObj* none;
 } py;
 
@@ -238,9 +240,11 @@ static int load_python_api(void) {
     PYSYM(this_thread_state, "PyGILState_GetThisThreadState")
     PYSYM(save_thread, "PyEval_SaveThread")
     PYSYM(restore_thread, "PyEval_RestoreThread") PYSYM(clear_thread_state, "PyThreadState_Clear")
-    PYSYM(delete_thread_state, "PyThreadState_Delete")
+    PYSYM(delete_current, "PyThreadState_DeleteCurrent")
 #undef PYSYM
     *(void**)(&py.vectorcall) = dlsym(RTLD_DEFAULT, "PyObject_Vectorcall"); /* optional */
+    *(void**)(&py.is_finalizing) = dlsym(RTLD_DEFAULT, "Py_IsFinalizing"); /* 3.13 */
+    if (!py.is_finalizing) *(void**)(&py.is_finalizing) = dlsym(RTLD_DEFAULT, "_Py_IsFinalizing");
     py.loaded = 1;
     make_kept_key();
     return 1;
@@ -253,31 +257,25 @@ static int load_python_api(void) {
  * default loop, a third of its time. The first fast call in such a thread keeps
  * one instead (Ensure, then SaveThread: its count stays at 1, so later
  * Ensure/Release pairs only count). When the thread ends, a thread-specific-data
- * destructor puts its state on a list, and the next fast call (holding the GIL)
- * clears and frees it: the destructor never waits for the GIL (a host may join
- * its threads while it holds the GIL) and never touches Python. Before Python is
- * finalized or this library unloaded (reset_python_state) the key is deleted, so
- * no destructor runs later; a state still kept then stays, one per thread at most.
+ * destructor frees it in that thread, the one place CPython allows (from 3.12 on,
+ * freeing another thread's state unbinds the caller's own): it takes the GIL once
+ * more, so a host must not join such a thread while it holds the GIL itself (no
+ * C master does; a Python one calls through ctypes, which releases it). Once
+ * Python is finalizing, or has been, the destructor leaves the state to it.
+ * Before Python is finalized or this library unloaded (reset_python_state) the
+ * key is deleted, so no destructor runs later.
  */
-typedef struct Ended {
-    void* state;
-    struct Ended* next;
-} Ended;
-
 static pthread_key_t kept_key;
 static int kept_key_made = 0; /* 1: made, 0: not (yet), -1: deleted */
 static pthread_once_t kept_once = PTHREAD_ONCE_INIT;
-static pthread_mutex_t ended_lock = PTHREAD_MUTEX_INITIALIZER;
-static Ended* ended = NULL;
 
 static void thread_ended(void* state) {
-    Ended* e = (Ended*)malloc(sizeof(Ended));
-    if (!e) return; /* one thread state stays */
-    e->state = state;
-    pthread_mutex_lock(&ended_lock);
-    e->next = ended;
-    ended = e;
-    pthread_mutex_unlock(&ended_lock);
+    if (!py.is_initialized() || (py.is_finalizing && py.is_finalizing())) return;
+    /* glibc has cleared CPython's own key of this thread by now, so Release would
+     * not find the state: clear and free it as the current one. */
+    py.restore_thread(state);
+    py.clear_thread_state(state);
+    py.delete_current(); /* releases the GIL */
 }
 
 static void make_key_once(void) {
@@ -290,30 +288,6 @@ static void forget_kept_states(void) {
     if (kept_key_made == 1) {
         pthread_key_delete(kept_key);
         kept_key_made = -1;
-    }
-    pthread_mutex_lock(&ended_lock);
-    Ended* e = ended;
-    ended = NULL;
-    pthread_mutex_unlock(&ended_lock);
-    while (e) { /* Python frees the states themselves when it is finalized */
-        Ended* next = e->next;
-        free(e);
-        e = next;
-    }
-}
-
-/* Free the states of the threads that ended (the caller holds the GIL). */
-static void free_ended_states(void) {
-    pthread_mutex_lock(&ended_lock);
-    Ended* e = ended;
-    ended = NULL;
-    pthread_mutex_unlock(&ended_lock);
-    while (e) {
-        Ended* next = e->next;
-        py.clear_thread_state(e->state);
-        py.delete_thread_state(e->state);
-        free(e);
-        e = next;
     }
 }
 
@@ -328,9 +302,7 @@ static int enter_python(void) {
             py.gil_release(1 /* PyGILState_UNLOCKED */);
         }
     }
-    int gil = py.gil_ensure();
-    if (__atomic_load_n(&ended, __ATOMIC_RELAXED)) free_ended_states();
-    return gil;
+    return py.gil_ensure();
 }
 
 #define HELD_MAX 64   /* input values held between two calls into Python */

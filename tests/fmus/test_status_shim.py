@@ -307,9 +307,11 @@ def _threaded_run(threaded_host, fmu, descriptions, mode: str, steps: int) -> di
 def test_a_host_thread_keeps_one_python_thread_state_and_frees_it_when_it_ends(
         threaded_host, c_host, all_fmus, descriptions, mode):
     """A C master's worker threads (Python did not start them) step the plant: a pool
-    thread keeps one thread state for all its calls, and the state of a thread that
-    ended is freed by the next call; a thread per step leaves none behind. The plant
-    turns exactly as when the host's main thread makes every call."""
+    thread keeps one thread state for all its calls, freed as the thread ends; a thread
+    per step leaves none behind. The plant turns exactly as when the host's main thread
+    makes every call. (Checked by hand with CPython 3.11, 3.12 and 3.13 as the host's
+    Python: from 3.12 on, freeing a state from another thread would unbind the
+    caller's own.)"""
     run = _threaded_run(threaded_host, all_fmus["plant"], descriptions, mode, 40)
     assert run["status"] == 0
     assert run["after"] == run["before"]  # nothing left of the host's threads
