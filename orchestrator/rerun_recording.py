@@ -377,8 +377,7 @@ def serve(fd: int, warn=print) -> str | None:
                     continue
                 send_pending()
                 continue
-            if recording is not None:
-                send_pending()
+            send_pending()  # (nothing is pending without a recording)
             if kind == HEADER:
                 h = json.loads(payload)
                 recording = Recording(h["mode"], Path(h["out_dir"]), h["roles"], h["theta_d"],
@@ -391,8 +390,8 @@ def serve(fd: int, warn=print) -> str | None:
     except EOFError:
         pass  # the run ended without saying so: keep what was recorded
     finally:
+        send_pending()
         if recording is not None:
-            send_pending()
             recording.close()
     return mode
 

@@ -72,16 +72,26 @@ int main(int argc, char** argv) {
 """
 
 
-@pytest.fixture(scope="module")
-def c_host(tmp_path_factory) -> Path:
+def _compile_host(folder: Path, source: str, *libraries: str) -> Path:
+    """``source`` compiled against fmpy's FMI 2.0 headers into ``folder/host``."""
     import fmpy
 
-    folder = tmp_path_factory.mktemp("c-host")
-    (folder / "host.c").write_text(_HOST)
+    (folder / "host.c").write_text(source)
     headers = Path(fmpy.__file__).parent / "c-code"
     subprocess.run(["cc", "-O1", "-I", str(headers), "-o", str(folder / "host"),
-                    str(folder / "host.c"), "-ldl"], check=True, capture_output=True)
+                    str(folder / "host.c"), *libraries], check=True, capture_output=True)
     return folder / "host"
+
+
+def _plant_vrs(descriptions) -> tuple[int, int]:
+    """The plant's ``tau`` and ``theta`` value references."""
+    variables = {v.name: v for v in descriptions["plant"].modelVariables}
+    return variables["tau"].valueReference, variables["theta"].valueReference
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory) -> Path:
+    return _compile_host(tmp_path_factory.mktemp("c-host"), _HOST, "-ldl")
 
 
 def _bare_env() -> dict[str, str]:
@@ -141,8 +151,7 @@ def test_with_the_host_environment_a_c_host_runs_the_fmu(c_host, all_fmus, descr
     for 20 steps from a C host turns exactly as through fmpy."""
     from flexlink.orchestrator.fmi import FmuInstance
 
-    variables = {v.name: v for v in descriptions["plant"].modelVariables}
-    tau, theta = variables["tau"].valueReference, variables["theta"].valueReference
+    tau, theta = _plant_vrs(descriptions)
     proc = _run(c_host, all_fmus["plant"], _host_env(), str(tau), "1.0", str(theta), "20")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     words = proc.stdout.split()
@@ -283,20 +292,12 @@ int main(int argc, char** argv) {
 
 @pytest.fixture(scope="module")
 def threaded_host(tmp_path_factory) -> Path:
-    import fmpy
-
-    folder = tmp_path_factory.mktemp("threaded-host")
-    (folder / "host.c").write_text(_THREADED_HOST)
-    headers = Path(fmpy.__file__).parent / "c-code"
-    subprocess.run(["cc", "-O1", "-I", str(headers), "-o", str(folder / "host"),
-                    str(folder / "host.c"), "-ldl", "-pthread"], check=True,
-                   capture_output=True)
-    return folder / "host"
+    return _compile_host(tmp_path_factory.mktemp("threaded-host"), _THREADED_HOST, "-ldl",
+                         "-pthread")
 
 
 def _threaded_run(threaded_host, fmu, descriptions, mode: str, steps: int) -> dict:
-    variables = {v.name: v for v in descriptions["plant"].modelVariables}
-    tau, theta = variables["tau"].valueReference, variables["theta"].valueReference
+    tau, theta = _plant_vrs(descriptions)
     proc = _run(threaded_host, fmu, _host_env(), str(tau), "1.0", str(theta), str(steps), mode)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     words = proc.stdout.split()
@@ -317,8 +318,7 @@ def test_a_host_thread_keeps_one_python_thread_state_and_frees_it_when_it_ends(
     assert run["after"] == run["before"]  # nothing left of the host's threads
     if mode == "pool":
         assert run["during"] == run["before"] + 1  # the worker's state, kept between calls
-    variables = {v.name: v for v in descriptions["plant"].modelVariables}
-    tau, theta = variables["tau"].valueReference, variables["theta"].valueReference
+    tau, theta = _plant_vrs(descriptions)
     proc = _run(c_host, all_fmus["plant"], _host_env(), str(tau), "1.0", str(theta), "40")
     words = proc.stdout.split()
     assert run["output"] == float(words[words.index("output") + 1]) > 0.0

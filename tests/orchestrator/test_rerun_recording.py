@@ -29,9 +29,9 @@ def _blocks(n_blocks: int, rows: int = 50) -> list[np.ndarray]:
     return np.split(data, n_blocks)
 
 
-def _serve(tmp_path, messages: list[bytes], pause: float = 0.0, monkeypatch=None):
+def _serve(messages: list[bytes], monkeypatch, pause: float = 0.0):
     """Serve ``messages`` written to a pipe (``pause`` seconds after each block);
-    the number of ``Recording.block`` calls and the mode ``serve`` returned."""
+    the rows of each ``Recording.block`` call and the mode ``serve`` returned."""
     calls = []
     original = rerun_recording.Recording.block
 
@@ -88,7 +88,7 @@ def _assert_recorded(tmp_path, blocks) -> None:
 def test_blocks_already_waiting_go_to_rerun_as_one_and_every_row_is_recorded(
         tmp_path, monkeypatch):
     blocks = _blocks(8)
-    calls, mode = _serve(tmp_path, _messages(tmp_path, blocks), monkeypatch=monkeypatch)
+    calls, mode = _serve(_messages(tmp_path, blocks), monkeypatch)
     assert mode == "save"
     # The writer is far ahead of a reader that opens a recording first: whatever
     # waits when a block is read goes with it.
@@ -100,14 +100,13 @@ def test_blocks_arriving_one_at_a_time_go_one_at_a_time(tmp_path, monkeypatch):
     blocks = _blocks(4)
     messages = _messages(tmp_path, blocks)
     # Header and columns first, with time to open the recording; then each block alone.
-    calls, _ = _serve(tmp_path, messages, pause=0.3, monkeypatch=monkeypatch)
+    calls, _ = _serve(messages, monkeypatch, pause=0.3)
     assert calls == [50, 50, 50, 50]
     _assert_recorded(tmp_path, blocks)
 
 
 def test_a_stream_cut_before_its_end_keeps_every_block_that_arrived(tmp_path, monkeypatch):
     blocks = _blocks(5)
-    calls, mode = _serve(tmp_path, _messages(tmp_path, blocks, end=False),
-                         monkeypatch=monkeypatch)
+    calls, mode = _serve(_messages(tmp_path, blocks, end=False), monkeypatch)
     assert mode == "save" and sum(calls) == 5 * 50
     _assert_recorded(tmp_path, blocks)
