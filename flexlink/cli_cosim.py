@@ -111,6 +111,7 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
     if problems:
         fail("; ".join(problems) if len(problems) == 1 else str(ConfigError(problems)))
     try:
+        folder = RunFolder(out_dir)  # refused before anything runs: nothing is touched
         spec, found = build_system(options, warn=_warn)
         roles = roles_of(spec)
         try:
@@ -123,7 +124,6 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
                             "signals")
         if size:
             raise ConfigError(size)
-        folder = RunFolder(out_dir)
         try:
             staging = folder.acquire()
         except OSError as exc:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -13,7 +14,9 @@ __all__ = ["plot"]
 @click.command("plot")
 @click.argument("run_dir", metavar="RUN_DIR", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=None, help="Folder for the PNG files (default RUN_DIR/plots).")
+              default=None,
+              help="Folder for the PNG files (default RUN_DIR-plots, beside the run: "
+                   "the next run into RUN_DIR replaces that folder whole).")
 def plot(run_dir: Path, out_dir: Path | None) -> None:
     """Draw the panels of the paper's figures from RUN_DIR's results.csv.
 
@@ -29,7 +32,7 @@ def plot(run_dir: Path, out_dir: Path | None) -> None:
     except RunDataError as exc:
         click.echo(f"Error: {exc}", err=True)
         sys.exit(2)
-    target = out_dir if out_dir is not None else run_dir / "plots"
+    target = out_dir if out_dir is not None else default_plot_folder(run_dir)
     try:
         written = plot_run(run, target)
     except OSError as exc:
@@ -38,3 +41,13 @@ def plot(run_dir: Path, out_dir: Path | None) -> None:
         sys.exit(2)
     for path in written:
         click.echo(str(path))
+
+
+def default_plot_folder(run_dir: Path) -> Path:
+    """``RUN_DIR-plots`` beside the run folder.
+
+    Not inside it: a run replaces its folder whole, and a folder holding files the
+    run did not write is refused as ``--out`` (:mod:`flexlink.orchestrator.run_folder`).
+    """
+    run = Path(os.path.abspath(run_dir))
+    return run.with_name(f"{run.name}-plots")

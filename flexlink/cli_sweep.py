@@ -110,6 +110,7 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
 
     from flexlink.cli_cosim import MAX_OUTPUT, output_size, size_problem
     from flexlink.orchestrator.errors import ConfigError
+    from flexlink.orchestrator.run_folder import RunFolder
     from flexlink.orchestrator.scenario import UnusableEnvironmentError
     from flexlink.orchestrator.stopping import exit_code_for
     from flexlink.orchestrator.sweep import plan_sweep, run_sweep
@@ -134,6 +135,11 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
     if not (math.isfinite(limit) and limit > 0):
         problems.append(f"--max-output {max_output!r}: must be a positive number of bytes")
     problems = spec.problems(require_axes=not found) + spec.base.problems() + problems
+    if not dry_run:
+        try:
+            RunFolder(out_dir)  # refused before anything is planned or run
+        except ConfigError as exc:
+            problems.append(str(exc))
     if problems:
         fail(str(ConfigError(problems)) if len(problems) > 1 else problems[0])
     try:

@@ -9,6 +9,13 @@ with one atomic ``renameat2(RENAME_EXCHANGE)``. ``--out`` therefore always holds
 exactly one run: the previous one, or the new one with every file from it. A run
 killed before the swap leaves the previous folder intact and its partial sibling
 as debris, which the next run into the same folder removes.
+
+Only a folder flexlink wrote is ever replaced. Each committed folder holds a
+manifest, :data:`MANIFEST` (every entry the run wrote); before anything runs,
+``--out`` must be absent, empty, or hold exactly the entries of its manifest.
+A folder with anything else in it (a user's files, plots drawn into it later)
+is refused with a :class:`ForeignFolderError` naming what is there, and nothing
+is touched. A symbolic link as ``--out`` is followed: the run lands in its target.
 """
 
 from __future__ import annotations
@@ -16,14 +23,25 @@ from __future__ import annotations
 import ctypes
 import errno
 import fcntl
+import json
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from .errors import ConfigError
 
-__all__ = ["RunFolder", "FolderBusyError"]
+__all__ = ["RunFolder", "FolderBusyError", "ForeignFolderError", "MANIFEST",
+           "foreign_entries"]
+
+#: The manifest a committed folder holds: the relative paths of every entry written.
+MANIFEST = ".flexlink-manifest.json"
+#: What folders written before the manifest existed held (a run's or a sweep's files):
+#: such a folder, with nothing else at its top, is recognised as flexlink's.
+_UNMARKED_ENTRIES = frozenset({"config.toml", "results.csv", "run.rrd", "summary.json",
+                               "sweep.csv", "sweep.json", "runs"})
+#: How many foreign entries a refusal names before it counts the rest.
+_NAMED = 5
 
 _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100
@@ -31,6 +49,64 @@ _AT_FDCWD = -100
 
 class FolderBusyError(ConfigError):
     """Another run holds the output folder."""
+
+
+class ForeignFolderError(ConfigError):
+    """The output folder holds entries that flexlink did not write."""
+
+
+def _walk(root: Path) -> Iterator[str]:
+    """Every entry below ``root`` as a relative POSIX path (links not followed)."""
+    for folder, dirs, files in os.walk(root):
+        base = Path(folder).relative_to(root)
+        for name in (*dirs, *files):
+            yield (base / name).as_posix()
+
+
+def foreign_entries(out: Path) -> list[str]:
+    """The entries of ``out`` that no flexlink run wrote (empty for an absent folder).
+
+    Parameters
+    ----------
+    out : Path
+        An existing or absent folder.
+
+    Returns
+    -------
+    list of str
+        Relative paths, sorted, folders with a trailing ``/`` (a foreign folder is
+        named once, not with its contents).
+    """
+    if not out.is_dir():
+        return []
+    manifest = out / MANIFEST
+    try:
+        written = set(json.loads(manifest.read_text())["entries"])
+    except FileNotFoundError:
+        top = {p.name for p in out.iterdir()}
+        if top & {"summary.json", "sweep.json"} and top <= _UNMARKED_ENTRIES:
+            return []
+        return sorted(f"{p.name}/" if p.is_dir() and not p.is_symlink() else p.name
+                      for p in out.iterdir())
+    except (OSError, ValueError, KeyError, TypeError):
+        return [MANIFEST]
+    foreign: list[str] = []
+    for folder, dirs, files in os.walk(out):
+        base = Path(folder).relative_to(out)
+        for name in list(dirs):
+            entry = (base / name).as_posix()
+            if entry not in written:
+                dirs.remove(name)  # named once, not walked
+                foreign.append(entry if (out / entry).is_symlink() else f"{entry}/")
+        foreign += [e for e in ((base / n).as_posix() for n in files)
+                    if e not in written and e != MANIFEST]
+    return sorted(foreign)
+
+
+def _write_manifest(folder: Path) -> None:
+    entries = sorted(_walk(folder))
+    (folder / MANIFEST).write_text(json.dumps({"written_by": "flexlink",
+                                               "entries": entries}) + "\n")
 
 
 def _exchange(a: Path, b: Path) -> bool:
@@ -62,16 +138,50 @@ class RunFolder:
     ------
     ConfigError
         If ``out`` exists and is not a folder, or its parent cannot hold it.
+    ForeignFolderError
+        If ``out`` holds entries that no flexlink run wrote.
     """
 
     def __init__(self, out: Path) -> None:
-        self.out = Path(os.path.abspath(out))
+        given = str(out)
+        # A link is followed, so that the swap replaces its target, not the link.
+        self.out = Path(os.path.realpath(out))
+        if self.out != Path(os.path.abspath(out)):
+            shown = f"{given!r} (a link to {str(self.out)!r})"
+        elif given != str(self.out):
+            shown = f"{given!r} ({str(self.out)!r})"
+        else:
+            shown = repr(given)
         if self.out.exists() and not self.out.is_dir():
-            raise ConfigError(f"--out {str(out)!r}: exists and is not a folder")
+            raise ConfigError(f"--out {shown}: exists and is not a folder")
         if self.out.parent == self.out:
-            raise ConfigError(f"--out {str(out)!r}: the file system root cannot be a run folder")
+            raise ConfigError(f"--out {shown}: the file system root cannot be a run folder")
+        self._shown = shown
+        self.check()
         self.staging: Path | None = None
         self._lock_fd: int | None = None
+
+    def check(self) -> None:
+        """Refuse an ``out`` that holds entries no flexlink run wrote.
+
+        Raises
+        ------
+        ForeignFolderError
+            Naming the folder and (the first few of) the foreign entries.
+        """
+        try:
+            foreign = foreign_entries(self.out)
+        except OSError as exc:
+            raise ConfigError(f"--out {self._shown}: cannot be read "
+                              f"({exc.strerror or exc})") from None
+        if foreign:
+            named = ", ".join(foreign[:_NAMED])
+            if len(foreign) > _NAMED:
+                named += f" and {len(foreign) - _NAMED} more"
+            raise ForeignFolderError(
+                f"--out {self._shown}: the folder holds files flexlink did not write "
+                f"({named}); a run replaces its folder whole, so it only writes into an "
+                "absent or empty folder or one a flexlink run wrote: choose another --out")
 
     @property
     def lock_path(self) -> Path:
@@ -115,6 +225,11 @@ class RunFolder:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._lock_fd = fd
+        try:
+            self.check()  # again under the lock: the folder may have changed since
+        except ConfigError:
+            self.release()
+            raise
         for stale in self._debris():
             if salvage is not None:
                 salvage(stale)
@@ -126,6 +241,7 @@ class RunFolder:
     def commit(self) -> None:
         """Put the staging folder in place of ``out`` (atomically where the system can)."""
         assert self.staging is not None
+        _write_manifest(self.staging)
         if not self.out.exists():
             os.rename(self.staging, self.out)
         elif _exchange(self.staging, self.out):

@@ -193,11 +193,11 @@ class SweepFolder:
 
     def __init__(self, out: Path, axes: Sequence[str], spec_hash: str,
                  run_name: Callable[[int, dict[str, Any]], str] | None = None) -> None:
-        self.out = Path(out)
+        self.folder = RunFolder(Path(out))
+        self.out = self.folder.out  # a link's target: the staging and holding are beside it
         self._name = run_name or default_run_name
         self.axes = list(axes)
         self.spec_hash = spec_hash
-        self.folder = RunFolder(self.out)
         self.staging: Path | None = None
         self._salvaged: dict[int, PointRow] = {}
         self._salvaged_from: dict[int, Path] = {}
@@ -217,6 +217,8 @@ class SweepFolder:
             ``resume``).
         """
         self._resume = resume
+        if resume:
+            self._check_previous_spec()  # a refused --resume touches nothing
         try:
             self.staging = self.folder.acquire(salvage=self._salvage if resume else None)
         except OSError as exc:
@@ -261,20 +263,27 @@ class SweepFolder:
                 _link_tree(source, holding / "runs" / name)
                 self._salvaged_from[index] = holding
 
+    def _check_previous_spec(self) -> bool:
+        """Whether ``--out`` holds a sweep (of this spec: another one is refused)."""
+        summary = self.out / "sweep.json"
+        if not summary.is_file():
+            return False
+        try:
+            previous = json.loads(summary.read_text())
+        except (OSError, ValueError):
+            raise ConfigError(f"--resume: {summary} cannot be read") from None
+        if not isinstance(previous, dict) or previous.get("spec_hash") != self.spec_hash:
+            found = previous.get("spec_hash") if isinstance(previous, dict) else None
+            raise ConfigError(
+                f"--resume: {self.out} holds another sweep (spec hash "
+                f"{str(found)[:12]}, this one {self.spec_hash[:12]}); "
+                "choose another --out or drop --resume")
+        return True
+
     def _previous(self) -> dict[int, PointRow]:
         rows: dict[int, PointRow] = {}
         sources: dict[int, Path] = {}
-        summary = self.out / "sweep.json"
-        if summary.is_file():
-            try:
-                previous = json.loads(summary.read_text())
-            except ValueError:
-                raise ConfigError(f"--resume: {summary} cannot be read") from None
-            if previous.get("spec_hash") != self.spec_hash:
-                raise ConfigError(
-                    f"--resume: {self.out} holds another sweep (spec hash "
-                    f"{str(previous.get('spec_hash'))[:12]}, this one {self.spec_hash[:12]}); "
-                    "choose another --out or drop --resume")
+        if self._check_previous_spec():
             for index, row in read_rows(self.out / "sweep.csv", self.axes).items():
                 if row.status in FINISHED:
                     rows[index] = row

@@ -45,13 +45,17 @@ def test_plot_writes_every_panel_of_a_run_folder(paper_out, tmp_path):
         assert image[..., :3].std() > 0.05  # not a blank canvas
 
 
-def test_plot_defaults_to_a_folder_inside_the_run(paper_out, tmp_path):
+def test_plot_defaults_to_a_folder_beside_the_run(paper_out, tmp_path):
     out, _ = paper_out
     run = tmp_path / "run"
     shutil.copytree(run_folder(out, "fsmc-true-1mode"), run)
+    before = sorted(p.name for p in run.iterdir())
     result = CliRunner().invoke(main, ["plot", str(run)])
     assert result.exit_code == 0, result.output
-    assert sorted(p.stem for p in (run / "plots").glob("*.png")) == sorted(PANELS)
+    plots = tmp_path / "run-plots"
+    assert sorted(p.stem for p in plots.glob("*.png")) == sorted(PANELS)
+    assert result.output.split() == [str(plots / f"{p}.png") for p in PANELS]
+    assert sorted(p.name for p in run.iterdir()) == before  # the run folder is untouched
 
 
 def test_a_panel_shows_the_runs_signal_in_the_labelled_unit(paper_out):
@@ -114,7 +118,7 @@ def test_plot_of_a_folder_without_results_exits_2(tmp_path):
     result = CliRunner().invoke(main, ["plot", str(empty)])
     assert result.exit_code == 2
     assert f"RUN_DIR {str(empty)!r}: no results.csv there" in result.output
-    assert not (empty / "plots").exists()
+    assert not (empty / "plots").exists() and not (tmp_path / "empty-plots").exists()
 
     headers_only = tmp_path / "stopped"
     headers_only.mkdir()
