@@ -107,7 +107,10 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
         rerun_process.prestart()  # started already, unless called other than by the entry
     if not (math.isfinite(max_output) and max_output > 0):
         problems.append(f"--max-output {max_output!r}: must be a positive number of bytes")
-    problems += options.structure_problems()
+    structure = options.structure_problems()
+    problems += structure
+    if problems and not structure:
+        problems += _parameter_problems(options)
     if problems:
         fail("; ".join(problems) if len(problems) == 1 else str(ConfigError(problems)))
     try:
@@ -157,6 +160,23 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
         click.echo(f"{result.status} by {summary['signal']}: partial results up to t = "
                    f"{summary['final_time'] or 0:g} s in {out_dir}", err=True)
     return outcome.exit_code
+
+
+def _parameter_problems(options) -> list[str]:
+    """The problems of the system and its parameters, checked with the bad options
+    (step, stop, set-point) left at their defaults, so that one message says all."""
+    from flexlink.orchestrator.errors import ConfigError
+    from flexlink.orchestrator.scenario import build_system, prepare_simulation
+
+    usable = options.with_values(step=None, stop=None, theta_d=None)
+    try:
+        spec, found = build_system(usable)
+        prepare_simulation(spec, usable.master, found)
+    except ConfigError as exc:
+        return exc.problems
+    except Exception:  # noqa: BLE001 - the options' own problems are reported regardless
+        return []
+    return []
 
 
 def _fmt(value, scale=1.0, unit="", digits=3) -> str:

@@ -28,10 +28,16 @@ class ConfigError(ValueError):
         self.problems = [problems] if isinstance(problems, str) else list(problems)
         super().__init__(self._text())
 
+    #: How many problems the message lists before it counts the rest.
+    SHOWN = 20
+
     def _text(self) -> str:
         if len(self.problems) == 1:
             return self.problems[0]
-        return f"{len(self.problems)} problems:\n" + "\n".join(f"  - {p}" for p in self.problems)
+        lines = [f"  - {p}" for p in self.problems[:self.SHOWN]]
+        if len(self.problems) > self.SHOWN:
+            lines.append(f"  ... and {len(self.problems) - self.SHOWN} more")
+        return f"{len(self.problems)} problems:\n" + "\n".join(lines)
 
 
 class AlgebraicLoopError(ConfigError):

@@ -64,6 +64,11 @@ SENSORS = ("ideal", "encoder")
 SENSOR_INSTANCE = "sensor"
 #: What an instance may be called: it becomes a column prefix, a Rerun path and a
 #: TOML key, so a plain identifier.
+#: The largest TOML file read (``--config``, a sweep spec): a system is a few kB.
+MAX_TOML_BYTES = 1_000_000
+#: The deepest nesting of arrays and tables accepted in a TOML file.
+MAX_TOML_DEPTH = 16
+
 _INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 
@@ -295,24 +300,50 @@ def read_toml(path: Path, what: str = "a system") -> dict[str, Any]:
     path = Path(path)
     where = f"--config {str(path)!r}"
     try:
-        text = path.read_bytes().decode("utf-8")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_TOML_BYTES + 1)  # bounded: a device or a pipe never ends
     except FileNotFoundError:
         raise ConfigError(f"{where}: the file does not exist") from None
     except IsADirectoryError:
         raise ConfigError(f"{where}: is a folder, not a TOML file") from None
     except OSError as exc:
         raise ConfigError(f"{where}: cannot be read ({exc.strerror})") from None
+    if len(data) > MAX_TOML_BYTES:
+        raise ConfigError(f"{where}: is larger than {MAX_TOML_BYTES // 1000:,} kB; {what} is a "
+                          "TOML file of a few kB")
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{where}: is not UTF-8 text (byte {exc.start}); {what} is a "
                           "TOML file") from None
     import tomllib  # here: a run without a TOML file does not pay for its import
 
     try:
-        return tomllib.loads(text)
+        tables = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where}: is not valid TOML: {exc}") from None
+    except RecursionError:
+        tables = None
     except ValueError as exc:  # e.g. an integer beyond Python's digit limit
         raise ConfigError(f"{where}: a value cannot be read: {exc}") from None
+    if tables is None or _depth(tables) > MAX_TOML_DEPTH:
+        raise ConfigError(f"{where}: arrays or tables are nested more than {MAX_TOML_DEPTH} "
+                          f"deep; {what} nests a few levels")
+    return tables
+
+
+def _depth(value: Any) -> int:
+    """How deeply ``value``'s arrays and tables nest (iterative: any depth is safe)."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if depth > MAX_TOML_DEPTH:
+            break
+        children = item.values() if isinstance(item, dict) else \
+            item if isinstance(item, list) else ()
+        stack.extend((child, depth + 1) for child in children)
+    return deepest
 
 
 def preset(
@@ -394,7 +425,7 @@ def parse_parameter_override(text: str) -> tuple[str, str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
-    except ValueError as exc:  # e.g. an integer beyond Python's digit limit
+    except (ValueError, RecursionError) as exc:  # a huge integer, a deep array
         raise ConfigError(f"--param {target.strip()}=<{len(raw)} characters>: the value "
                           f"cannot be read ({exc})") from None
     return inst, name, value

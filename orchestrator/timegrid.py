@@ -21,11 +21,17 @@ __all__ = [
     "step_length",
     "experiment_problems",
     "MIN_STEP",
+    "MAX_POINTS",
 ]
 
 #: The smallest communication step accepted [s]. Below it the FMUs' own time
 #: arithmetic (and a float's resolution of ``t`` after a few seconds) breaks down.
 MIN_STEP = 1e-7
+
+#: The most communication points an experiment may have (``stop / step``): far beyond
+#: what any run's results could hold (``--max-output`` refuses much less), it keeps
+#: the point count a machine integer and the check itself bounded.
+MAX_POINTS = 10**9
 
 #: Relative slack when deciding whether ``stop`` is a multiple of ``step``.
 _SLACK = 1e-9
@@ -129,6 +135,10 @@ def experiment_problems(step, stop, *, step_name: str = "step",
     h, t_end = values.get(step_name), values.get(stop_name)
     if h is not None and h < MIN_STEP:
         problems.append(f"{named(step_name, repr(h))}: must be at least {MIN_STEP:g} s")
+    if h is not None and t_end is not None and t_end / h > MAX_POINTS:
+        problems.append(f"{named(stop_name, repr(t_end))} with {named(step_name, repr(h))}: "
+                        f"{t_end / h:.3g} communication points, above the {MAX_POINTS:.0e} an "
+                        f"experiment may have; shorten {stop_name} or lengthen {step_name}")
     if h is not None and t_end is not None and h > t_end:
         problems.append(f"{named(step_name, repr(h))}: must not exceed "
                         f"{named(stop_name, repr(t_end))}")

@@ -114,7 +114,7 @@ def _read_value(raw: str) -> Any:
         return tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         return raw
-    except ValueError:  # e.g. an integer beyond Python's digit limit
+    except (ValueError, RecursionError):  # a huge integer, a deep array
         raise ConfigError(f"<{len(raw)} characters>: cannot be read") from None
 
 
