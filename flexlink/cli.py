@@ -106,17 +106,52 @@ cosim.add_command(__import__("flexlink.cli_cosim", fromlist=["cosim_run"]).cosim
 @main.command("view")
 @click.argument("run", type=click.Path(path_type=Path))
 def view(run: Path) -> None:
-    """Open a saved run (its folder or its .rrd file) in the Rerun viewer."""
+    """Open a saved run (its folder or its .rrd file) in the Rerun viewer.
+
+    The recording is read through first (exit 2 when it is not a whole Rerun
+    recording); then the viewer runs until its window is closed, and a viewer that
+    fails (no display, say) is exit 1 with its error.
+    """
     import shutil
     import subprocess
+    import tempfile
 
     path = run / "run.rrd" if run.is_dir() else run
     if not path.is_file():
         _fail(f"RUN {str(run)!r}: no run.rrd there (was the run made with --rerun off?)")
+    problem = _recording_problem(path)
+    if problem:
+        _fail(f"RUN {str(run)!r}: {path} is not a readable Rerun recording ({problem})")
     exe = shutil.which("rerun")
     if exe is None:
         _fail("the Rerun viewer ('rerun', from rerun-sdk) is not on PATH", 1)
-    subprocess.Popen([exe, str(path)])
+    with tempfile.TemporaryFile("w+", errors="replace") as log:  # a pipe could fill up
+        code = subprocess.run([exe, str(path)], stdout=log, stderr=subprocess.STDOUT).returncode
+        if code != 0:
+            log.seek(0)
+            lines = [line.strip() for line in log.read().splitlines() if line.strip()]
+            errors = [line for line in lines if "error" in line.lower()]
+            _fail(f"the Rerun viewer exited with status {code}: "
+                  f"{(errors or lines or ['no message'])[-1]}", 1)
+
+
+def _recording_problem(path: Path) -> str | None:
+    """Why ``path`` is not a whole Rerun recording (``None`` when it is)."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a truncated file's warning: its error follows
+            reader = RrdReader(path)
+            if not reader.recordings():
+                return "it holds no recording"
+            for _chunk in reader.stream():
+                pass
+    except (RuntimeError, ValueError, OSError) as exc:
+        return str(exc)
+    return None
 
 
 main.add_command(__import__("flexlink.cli_export", fromlist=["export"]).export)  # export

@@ -91,6 +91,11 @@ def export(directory: Path | None, master: str, controller: str, states: str, pl
             written = write_export(directory, spec, master=master, force=force)
         except ExportRefusedError as exc:
             _fail("\n  ".join(["refused, nothing written:", *exc.problems]))
+        except OSError as exc:
+            where = exc.filename or directory
+            _fail(f"DIRECTORY {str(directory)!r}: {where} cannot be written "
+                  f"({exc.strerror or exc}); what was written is listed in its "
+                  "flexlink-export.sha256, and the next export into it replaces it")
     for w in caught:
         if issubclass(w.category, (UnvalidatedExportWarning, OverwriteWarning)):
             click.echo(f"Warning: {w.message}", err=True)

@@ -51,13 +51,20 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
         if "plant_modes" in given:
             given["plant_modes"] = int(given["plant_modes"])
         base = base.with_values(params=base.params + tuple(scenario["params"]), **given)
+    given_axes: dict[str, str] = {}
     for text in grid:
         try:
             axis = parse_axis(text)
         except ConfigError as exc:
             problems.extend(exc.problems)
             continue
-        axes = [a for a in axes if a.name != axis.name] + [axis]
+        if axis.name in given_axes:
+            problems.append(f"--grid {text!r}: the axis {axis.name} is given twice (first "
+                            f"as --grid {given_axes[axis.name]!r}); give each axis once, "
+                            "with all its values")
+            continue
+        given_axes[axis.name] = text
+        axes = [a for a in axes if a.name != axis.name] + [axis]  # over the file's axis
     if samples is None:
         samples = file_samples
     if seed is None:

@@ -16,6 +16,20 @@ import os
 import signal
 import sys
 
+
+def _exit_before_start(signum: int, frame: object) -> None:
+    """A signal before the command has set its own handlers: nothing has been written
+    yet, so exit at once, as the shell expects (no traceback)."""
+    os.write(2, b"Aborted.\n")
+    os._exit(128 + signum)
+
+
+for _name in ("SIGINT", "SIGTERM", "SIGHUP"):  # first: the imports below take a while
+    if hasattr(signal, _name):
+        signal.signal(getattr(signal, _name), _exit_before_start)
+
+from pathlib import Path  # noqa: E402
+
 __all__ = ["main"]
 
 
@@ -50,9 +64,33 @@ def main() -> None:
     except KeyboardInterrupt:
         print("Aborted.", file=sys.stderr)
         sys.exit(130)
+    except OSError as exc:
+        if not _stdout_fails(exc):
+            _unexpected(exc)
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - the exit's flush must not fail
+        print(f"Error: cannot write to standard output ({exc.strerror or exc}); whatever "
+              "the command wrote to files is in place", file=sys.stderr)
+        sys.exit(2)
     except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback
-        if os.environ.get("FLEXLINK_DEBUG"):
-            raise
-        print(f"Error: flexlink failed unexpectedly ({type(exc).__name__}: {exc}); "
-              "set FLEXLINK_DEBUG=1 for the traceback and please report it", file=sys.stderr)
-        sys.exit(1)
+        _unexpected(exc)
+
+
+def _stdout_fails(exc: OSError) -> bool:
+    """Whether the error came from writing the command's output (``click.echo``: a
+    full disk, a closed pipe), not from anything the command did."""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    if tb is None:
+        return False
+    code = tb.tb_frame.f_code
+    return code.co_name == "echo" and Path(code.co_filename).parts[-2:] == ("click", "utils.py")
+
+
+def _unexpected(exc: BaseException) -> None:
+    """One line and exit 1 (the traceback with ``FLEXLINK_DEBUG=1``)."""
+    if os.environ.get("FLEXLINK_DEBUG"):
+        raise exc
+    print(f"Error: flexlink failed unexpectedly ({type(exc).__name__}: {exc}); "
+          "set FLEXLINK_DEBUG=1 for the traceback and please report it", file=sys.stderr)
+    sys.exit(1)

@@ -47,6 +47,22 @@ _RENAME_EXCHANGE = 2
 _AT_FDCWD = -100
 
 
+#: The longest suffix flexlink adds to ``--out``'s name for a sibling it makes
+#: (``.`` before, ``.partial-<pid>.previous`` or ``.salvage`` after).
+_STAGING_SUFFIX = "." + ".partial-4294967295.previous"
+
+
+def _name_max(folder: Path) -> int:
+    """The longest file name the file system of ``folder`` (or its nearest existing
+    parent) allows, in bytes."""
+    for probe in (folder, *folder.parents):
+        try:
+            return os.pathconf(probe, "PC_NAME_MAX")
+        except (OSError, ValueError):
+            continue
+    return 255
+
+
 class FolderBusyError(ConfigError):
     """Another run holds the output folder."""
 
@@ -152,6 +168,13 @@ class RunFolder:
             shown = f"{given!r} ({str(self.out)!r})"
         else:
             shown = repr(given)
+        room = _name_max(self.out.parent) - len(_STAGING_SUFFIX)
+        if len(os.fsencode(self.out.name)) > room:
+            short = given if len(given) <= 60 else given[:60] + "..."
+            raise ConfigError(f"--out {short!r}: the folder's name is "
+                              f"{len(os.fsencode(self.out.name))} bytes long; at most {room} "
+                              "fit here (the file system's limit, less what flexlink adds "
+                              "for its staging folder beside it)")
         if self.out.exists() and not self.out.is_dir():
             raise ConfigError(f"--out {shown}: exists and is not a folder")
         if self.out.parent == self.out:

@@ -313,3 +313,30 @@ def test_view_opens_a_saved_run_in_the_viewer(runner, tmp_path, monkeypatch):
     assert called.read_text().strip() == str(out / "run.rrd")
     missing = runner.invoke(main, ["view", str(tmp_path / "nowhere")])
     assert missing.exit_code == 2 and "no run.rrd there" in missing.output
+
+
+def test_view_refuses_a_corrupt_recording_and_reports_a_failing_viewer(runner, tmp_path,
+                                                                       monkeypatch):
+    result, out = _run(runner, tmp_path, "--stop", "0.1")
+    assert result.exit_code == 0, result.output
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    called = tmp_path / "called.txt"
+    fake = bindir / "rerun"
+    fake.write_text(f"#!/bin/sh\ntouch {called}\necho 'INFO starting' >&2\n"
+                    "echo 'Error: neither WAYLAND_DISPLAY nor DISPLAY is set.' >&2\nexit 3\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bindir}:{os.environ['PATH']}")
+    failed = runner.invoke(main, ["view", str(out)])
+    assert failed.exit_code == 1
+    assert ("the Rerun viewer exited with status 3: Error: neither WAYLAND_DISPLAY nor "
+            "DISPLAY is set.") in failed.output
+    called.unlink()
+    recording = (out / "run.rrd").read_bytes()
+    for name, data in (("truncated.rrd", recording[:len(recording) // 2]),
+                       ("text.rrd", b"not a recording\n" * 10)):
+        (tmp_path / name).write_bytes(data)
+        corrupt = runner.invoke(main, ["view", str(tmp_path / name)])
+        assert corrupt.exit_code == 2, corrupt.output
+        assert "is not a readable Rerun recording" in corrupt.output
+        assert not called.exists()  # the viewer was never started

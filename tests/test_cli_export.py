@@ -194,3 +194,81 @@ def test_host_env_prints_this_machines_lines():
     assert Path(lib).is_file() and Path(lib).name == sysconfig.get_config_var("INSTSONAME")
     folders = lines[1].removeprefix("export PYTHONPATH=").split(":")
     assert all((Path(f) / "numpy").is_dir() or (Path(f) / "scipy").is_dir() for f in folders)
+
+
+def test_an_interrupted_export_leaves_a_folder_the_next_export_takes_as_its_own(
+        all_fmus, tmp_path, monkeypatch):
+    import shutil
+
+    from flexlink.orchestrator.system import preset
+
+    import flexlink.export.bundle as bundle_module
+    from flexlink.export.bundle import PENDING, write_export
+
+    copies, copy = [], shutil.copyfile
+
+    def interrupted_third_copy(src, dst):
+        copies.append(dst)
+        if len(copies) < 3:
+            return copy(src, dst)
+        Path(dst).write_bytes(Path(src).read_bytes()[:1000])
+        raise KeyboardInterrupt  # Ctrl-C halfway through the third FMU
+
+    monkeypatch.setattr(bundle_module.shutil, "copyfile", interrupted_third_copy)
+    out = tmp_path / "export"
+    with pytest.raises(KeyboardInterrupt):
+        write_export(out, preset("csmc", "true", 2, 1e-3, 0.05), all_fmus,
+                     master="gauss-seidel")
+    monkeypatch.undo()
+    assert len(list(out.glob("*.fmu"))) == 3 and Path(copies[2]).stat().st_size == 1000
+    assert foreign_files(out) == []  # the next export is not refused
+    assert (out / PENDING).read_text() == f"{Path(copies[2]).name}\n"
+
+
+def test_a_killed_export_leaves_a_folder_the_next_export_takes_as_its_own(
+        all_fmus, tmp_path):
+    """Killed while copying an FMU: half a file, no manifest."""
+    import subprocess
+
+    out = tmp_path / "export"
+    fmus = {key: str(path) for key, path in all_fmus.items()}
+    script = f"""
+import os, signal, shutil
+import flexlink.export.bundle as bundle
+from flexlink.orchestrator.system import preset
+
+def half_copy(src, dst):
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        fout.write(fin.read()[:1000])
+    os.kill(os.getpid(), signal.SIGKILL)
+
+bundle.shutil.copyfile = half_copy
+bundle.write_export({str(out)!r}, preset("csmc", "true", 2, 1e-3, 0.05),
+                    {fmus!r}, master="gauss-seidel")
+"""
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == -9, proc.stderr
+    assert [p.stat().st_size for p in out.glob("*.fmu")] == [1000]
+    assert not (out / MANIFEST).exists()
+    assert foreign_files(out) == []
+    (out / "notes.txt").write_text("mine")
+    assert foreign_files(out) == ["notes.txt"]  # what the export did not write still counts
+
+
+def test_export_into_a_read_only_file_system_is_exit_2(all_fmus, tmp_path, monkeypatch):
+    import errno
+
+    import flexlink.fmus.build as build
+
+    import flexlink.export.bundle as bundle_module
+
+    def read_only(src, dst):
+        raise OSError(errno.EROFS, "Read-only file system", str(dst))
+
+    monkeypatch.setattr(build, "cached_fmu", lambda key, cache_dir=None: all_fmus[key])
+    monkeypatch.setattr(bundle_module.shutil, "copyfile", read_only)
+    result = CliRunner().invoke(main, ["export", str(tmp_path / "out"), "--states", "true",
+                                       "--master", "gauss-seidel", "--step", "5e-4"])
+    assert result.exit_code == 2, result.output
+    assert "cannot be written (Read-only file system)" in result.stderr

@@ -10,6 +10,7 @@ a description fmpy rejects is still checked item by item.
 
 from __future__ import annotations
 
+import errno
 import xml.etree.ElementTree as ET
 import zipfile
 from collections.abc import Callable, Iterable, Iterator
@@ -108,6 +109,10 @@ def _parse_variables(root: ET.Element) -> list[Variable]:
     return out
 
 
+#: The largest ``modelDescription.xml`` read [bytes].
+MAX_DESCRIPTION_BYTES = 16_000_000
+
+
 def read_description(fmu: Path) -> Description:
     """Parse the model description of an ``.fmu`` (or an extracted folder).
 
@@ -118,10 +123,14 @@ def read_description(fmu: Path) -> Description:
     """
     fmu = Path(fmu)
     if fmu.is_dir():
-        xml = (fmu / "modelDescription.xml").read_bytes()
+        with open(fmu / "modelDescription.xml", "rb") as fh:
+            xml = fh.read(MAX_DESCRIPTION_BYTES + 1)
     else:
-        with zipfile.ZipFile(fmu) as zf:
-            xml = zf.read("modelDescription.xml")
+        with zipfile.ZipFile(fmu) as zf, zf.open("modelDescription.xml") as fh:
+            xml = fh.read(MAX_DESCRIPTION_BYTES + 1)  # bounded: the declared size may lie
+    if len(xml) > MAX_DESCRIPTION_BYTES:
+        raise OSError(errno.EFBIG, f"larger than {MAX_DESCRIPTION_BYTES // 10**6} MB, far "
+                      "beyond any FMU's model description (flexlink's are about 30 kB)")
     root = ET.fromstring(xml)
     return Description(fmu, root, _parse_variables(root))
 

@@ -32,6 +32,9 @@ __all__ = ["MANIFEST", "ExportRefusedError", "OverwriteWarning", "UnvalidatedExp
 
 #: The exporter's record of what it wrote: ``<sha256>  <file name>`` per line.
 MANIFEST = "flexlink-export.sha256"
+#: The files an export is writing, listed before the first is written: those an
+#: interrupted or killed export left half-written are its own to the next export.
+PENDING = ".flexlink-export.pending"
 #: The SSP package's file name.
 SSP_NAME = "flexlink.ssp"
 
@@ -81,16 +84,26 @@ def foreign_files(directory: Path) -> list[str]:
     if not directory.is_dir():
         return []
     ours = _manifest(directory)
+    pending = _pending(directory)
     foreign = []
     for entry in sorted(directory.iterdir()):
-        if entry.name == MANIFEST:
+        if entry.name in (MANIFEST, PENDING):
             continue
-        ours_unchanged = (entry.is_file() and not entry.is_symlink()
-                          and ours.get(entry.name) == file_sha256(entry))
-        if ours_unchanged:
+        plain_file = entry.is_file() and not entry.is_symlink()
+        if plain_file and (entry.name in pending
+                           or ours.get(entry.name) == file_sha256(entry)):
             continue
         foreign.append(entry.name + ("/" if entry.is_dir() else ""))
     return foreign
+
+
+def _pending(directory: Path) -> set[str]:
+    """The files an interrupted export was writing (empty if none)."""
+    try:
+        text = (directory / PENDING).read_text()
+    except (OSError, UnicodeDecodeError):
+        return set()
+    return {name for name in text.splitlines() if name and "/" not in name}
 
 
 def _parameter_set(master: str, step: float, force: bool, problems: list[str]):
@@ -187,6 +200,7 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
     directory.mkdir(parents=True, exist_ok=True)
     previous = _manifest(directory)
     made: set[str] = set()  # recorded even if a later step fails: a rerun may replace them
+    (directory / PENDING).write_text("".join(f"{n}\n" for n in sorted(names)))
     try:
         for key, src in paths.items():
             shutil.copyfile(src, written[f"fmu:{key}"])
@@ -209,6 +223,11 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
         kept = {n: d for n, d in previous.items() if n not in made and (directory / n).is_file()}
         kept.update({n: file_sha256(directory / n) for n in made})
         (directory / MANIFEST).write_text("".join(f"{kept[n]}  {n}\n" for n in sorted(kept)))
+        unfinished = sorted(n for n in names - made if (directory / n).is_file())
+        if unfinished:  # left half-written by an error or a signal: still this export's
+            (directory / PENDING).write_text("".join(f"{n}\n" for n in unfinished))
+        else:
+            (directory / PENDING).unlink(missing_ok=True)
     for name in replaced:
         warnings.warn(OverwriteWarning(f"replaced {directory / name}, which flexlink export "
                                        "did not write (--force)"), stacklevel=2)

@@ -156,6 +156,8 @@ def _read_results(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
                 raise RunDataError(f"{path}: unreadable row ({exc})") from None
     except OSError as exc:
         raise RunDataError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise RunDataError(f"{path}: not a flexlink results file (not CSV text: {exc})") from None
     if data.size == 0:
         raise RunDataError(f"{path}: holds no communication point (the run stopped before "
                            "its first one; see summary.json)")

@@ -34,6 +34,7 @@ from .fuzzy import (
 )
 from .sliding import (
     PREDICT_STEPS,
+    THETA_D_MAX,
     V2_WINDOWS,
     ControlOutput,
     SlidingModeCore,
@@ -68,7 +69,7 @@ def _common_parameters(F3: float) -> tuple[Variable, ...]:
     return (
         # any angle but 0 (the validator): the hub turns freely in its plane
         Variable("theta_d", "parameter", math.pi / 2, "Hub-angle set-point (must not be 0)",
-                 "rad"),
+                 "rad", min=-THETA_D_MAX, max=THETA_D_MAX),
         Variable("lambda", "parameter", 40.0, "Sliding-surface slope lambda (> 0)", "1/s",
                  min=0.0),
         Variable("F3", "parameter", F3, "Bound F3 on |g_r1 - ghat_r1| (eq. 11)", "rad/s2",

@@ -74,6 +74,10 @@ V2_WINDOWS = {1: "progress in [2 %, 33 %]", 2: "remaining s/s0 in [2 %, 33 %]"}
 
 #: Allowed values of ``predict_steps``: 0 (the law at the inputs), 1 (one step ahead).
 PREDICT_STEPS = (0, 1)
+#: The largest |theta_d| a controller accepts [rad]: ten turns of the hub. Far
+#: beyond any move of the test bed, it keeps ``lambda * (theta - theta_d)`` and the
+#: torque finite (1e308 overflowed at initialization).
+THETA_D_MAX = 20 * math.pi
 
 #: Tolerance on the activation instant, so that ``k * h`` rounding does not move it.
 _TIME_TOL = 1e-9
