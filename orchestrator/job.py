@@ -136,7 +136,7 @@ def run_job(
 
             plant = roles.get("plant")
             modes = int(spec.instances[plant].parameters.get("n_modes", 2)) if plant else 2
-            sink = RerunSink(rerun_mode, out_dir, roles, theta_d, modes, rerun_url)
+            sink = RerunSink(rerun_mode, out_dir, roles, theta_d, modes, rerun_url, stop=stop)
             observers.append(sink)
         result = sim.run(observers, record=False, stop=stop, pool=pool)
         writer.close()

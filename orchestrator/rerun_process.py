@@ -33,9 +33,11 @@ _PRESTARTED: list[subprocess.Popen] = []
 def spawn() -> subprocess.Popen:
     """A new recording process (:mod:`~flexlink.orchestrator.rerun_recording`), waiting
     for its header on stdin."""
+    # A session of its own: the terminal's Ctrl-C goes to the run, which ends between
+    # steps and tells this process so; the recording then finishes its .rrd.
     return subprocess.Popen([sys.executable, "-m", "flexlink.orchestrator.rerun_recording"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+                            stderr=subprocess.PIPE, start_new_session=True)
 
 
 def prestart() -> None:

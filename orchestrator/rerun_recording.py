@@ -396,7 +396,23 @@ def serve(fd: int, warn=print) -> str | None:
     return mode
 
 
+def _end_with_the_run() -> None:
+    """Die with the run's process (Linux): in a session of its own, this process gets no
+    terminal signal, and a recording left behind by a killed run serves no one."""
+    parent = os.getppid()
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the run ended before the request took effect
+        os._exit(0)
+
+
 def _main() -> None:
+    _end_with_the_run()
     import rerun  # noqa: F401 - at once: the sink may start this process before the run
 
     def warn(message: str) -> None:

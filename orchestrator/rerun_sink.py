@@ -46,8 +46,10 @@ __all__ = [
     "viewer_reachable", "split_url", "CLOSE_TIMEOUT",
 ]
 
-#: How long the recording may take to finish after the run [s].
+#: How long the recording may take to finish after the run [s] (a signal cuts it short).
 CLOSE_TIMEOUT = 10.0
+#: How often that wait looks at the stop request [s].
+_POLL = 0.05
 #: The HTTP/2 connection preface and an empty SETTINGS frame (RFC 9113, 3.4).
 _HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
 
@@ -94,12 +96,16 @@ class RerunSink(Observer):
         gRPC URL for ``connect``.
     warn : callable
         Where a warning goes (the run's stderr).
+    stop : StopRequest, optional
+        The run's stop request: a signal noted while :meth:`close` waits for the
+        recording cuts the wait short.
     """
 
     def __init__(self, mode, out_dir: Path, roles, theta_d: float | None, plant_modes: int,
                  url: str | None = None, recording_id: str = "flexlink",
-                 warn: Callable[[str], None] = _warn_stderr) -> None:
+                 warn: Callable[[str], None] = _warn_stderr, stop=None) -> None:
         self.mode = mode
+        self._stop = stop
         self.path = Path(out_dir) / "run.rrd" if mode == "save" else None
         self._warn = warn
         self._proc: subprocess.Popen | None = None
@@ -152,21 +158,35 @@ class RerunSink(Observer):
         self._queue.put(None)
         proc = self._proc
         deadline = time.monotonic() + timeout
-        self._writer.join(timeout)
+        signals = self._stop.count if self._stop is not None else 0
+
+        def give_up() -> bool:  # the bound, or a signal since the wait began
+            return time.monotonic() >= deadline or (
+                self._stop is not None and self._stop.count > signals)
+
+        while self._writer.is_alive() and not give_up():
+            self._writer.join(_POLL)
         late = self._writer.is_alive()
         if not late:
             proc.stdin = None  # the writer closed it
-            try:
-                out, err = proc.communicate(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                late = True
+            while True:
+                try:
+                    out, err = proc.communicate(timeout=_POLL)
+                    break
+                except subprocess.TimeoutExpired:
+                    if give_up():
+                        late = True
+                        break
         if late:
             proc.kill()
             self._writer.join()
             proc.stdin = None
             out, err = proc.communicate()
-            self._warn(f"the Rerun recording did not finish within {timeout:g} s (a frozen "
-                       "viewer?); the run's other results are written without it")
+            cut = self._stop is not None and self._stop.count > signals
+            why = (f"was cut short by {self._stop.name}" if cut else
+                   f"did not finish within {timeout:g} s (a frozen viewer?)")
+            self._warn(f"the Rerun recording {why}; the run's other results are written "
+                       "without it")
         for line in out.decode(errors="replace").splitlines():
             if line.strip():
                 self._warn(line.strip())

@@ -147,6 +147,71 @@ def test_a_second_signal_does_not_cut_the_results(fmu_cache, tmp_path):
     _assert_one_consistent_run(out, "interrupted")
 
 
+def test_a_terminal_ctrl_c_keeps_the_recording(fmu_cache, tmp_path):
+    """The terminal sends SIGINT to its whole foreground process group: the run and
+    (but for its own session) the recording process."""
+    import rerun.chunk as rc
+
+    out = tmp_path / "d"
+    proc = subprocess.Popen([*FLEXLINK, "cosim", "run", "--out", str(out), "--stop", "60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env(fmu_cache), start_new_session=True)  # a terminal's group
+    _wait_for_rows(out)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "Rerun recording failed" not in stderr and "Warning" not in stderr
+    summary = _assert_one_consistent_run(out, "interrupted")
+    last = 0.0
+    for chunk in rc.RrdReader(out / "run.rrd").stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/plant/theta" and "Scalars:scalars" in batch.schema.names:
+            last = max(last, batch.column("time").cast("int64").to_numpy().max() / 1e9)
+    assert last == pytest.approx(summary["final_time"], abs=1e-6)  # every row recorded
+
+
+def _frozen_after_handshake() -> tuple[socket.socket, int]:
+    """A listener that answers the HTTP/2 preface with SETTINGS, then never reads."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    held = []
+
+    def serve():
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            held.append(conn)
+            conn.recv(65536)
+            conn.sendall(bytes([0, 0, 0, 4, 0, 0, 0, 0, 0]))
+
+    threading.Thread(target=serve, daemon=True).start()
+    return server, server.getsockname()[1]
+
+
+def test_a_signal_cuts_the_wait_for_a_viewer_that_stopped_reading(fmu_cache, tmp_path):
+    from flexlink.orchestrator.rerun_sink import CLOSE_TIMEOUT
+
+    server, port = _frozen_after_handshake()
+    out = tmp_path / "d"
+    started = time.monotonic()
+    proc = _start(fmu_cache, out, "--stop", "0.2", "--rerun",
+                  f"connect=rerun+http://127.0.0.1:{port}/proxy")
+    deadline = time.monotonic() + 60
+    while not list(out.parent.glob(".d.partial-*/results.csv")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.5)  # the 0.2 s run is over: the run waits for the recording
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    waited = time.monotonic() - started
+    server.close()
+    assert "the Rerun recording was cut short by SIGINT" in stderr
+    assert waited < CLOSE_TIMEOUT
+    _assert_one_consistent_run(out, "complete")
+
+
 # ---------------------------------------------------------------- 6: concurrency
 def test_two_runs_into_one_folder_the_second_is_refused(fmu_cache, tmp_path):
     out = tmp_path / "d"
