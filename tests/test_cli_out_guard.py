@@ -125,3 +125,19 @@ def test_a_refused_resume_keeps_a_killed_sweeps_rows(tmp_path):
     with pytest.raises(ConfigError, match="holds another sweep"):
         SweepFolder(out, ["controller.F3"], "b" * 64).open(resume=True)
     assert _snapshot(tmp_path) == before and debris.is_dir()
+
+
+def test_two_runs_into_one_folder_from_one_process(fmu_cache, tmp_path, monkeypatch):
+    """The sweep workers and ``flexlink paper`` run many jobs in one process."""
+    from click.testing import CliRunner
+
+    from flexlink.cli import main
+
+    monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
+    out = tmp_path / "same"
+    for stop in ("0.05", "0.1"):
+        result = CliRunner().invoke(main, ["cosim", "run", "--out", str(out), "--stop", stop,
+                                           "--rerun", "off", "--json"])
+        assert result.exit_code == 0, result.output
+        assert json.loads((out / "summary.json").read_text())["stop"] == float(stop)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".same.lock", "same"]

@@ -270,3 +270,15 @@ def test_an_ssp_with_the_encoder_runs_in_fmpy_as_on_flexlinks_jacobi_schedule(al
     measured = got.column("sensor.theta_measured")
     assert np.ptp(measured) > 5 * 2 * np.pi / 1024  # the link moved by counts
     _assert_close(got, want, want.columns, (slice(None), slice(1, None)), 0.0)
+
+
+def test_a_reference_for_a_non_default_stop_reads_back_as_written(all_fmus, tmp_path):
+    """A process that writes several references (export, the paper) in a row: the second,
+    for another stop, is read back with its own length and options."""
+    for stop, rows in ((0.3, 301), (0.05, 51)):
+        out = tmp_path / f"stop-{stop}"
+        write_reference_run("plant", all_fmus["plant"], out, stop=stop)
+        run = read_reference_run(out, "FlexlinkPlant")
+        assert len(run.reference) == rows
+        assert run.reference[-1][0] == pytest.approx(stop)
+        assert f"StopTime,  {stop}" in (out / "FlexlinkPlant_ref.opt").read_text()
