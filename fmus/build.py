@@ -30,6 +30,7 @@ import io
 import shutil
 import sys
 import tempfile
+import time
 import uuid
 import zipfile
 from dataclasses import dataclass
@@ -431,8 +432,16 @@ def cached_fmu(name: str, cache_dir: Path | None = None) -> Path:
     folder = root / spec.source_hash(index=root / "vendored-modules.json")[:16]
     target = folder / f"{spec.model_identifier}.fmu"
     if not target.exists():
+        # 3 to 6 s an FMU, once per version of the sources: said, not silent
+        print(f"flexlink: building the {name} FMU ({spec.model_identifier}) on first use of "
+              "these sources ...", end="", file=sys.stderr, flush=True)
+        started = time.monotonic()
         folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            built = build_fmu(spec, Path(tmp))
-            built.replace(target)  # atomic: concurrent builders never see half a file
+        try:
+            with tempfile.TemporaryDirectory(dir=folder) as tmp:
+                built = build_fmu(spec, Path(tmp))
+                built.replace(target)  # atomic: concurrent builders never see half a file
+        finally:
+            print(f" {'done' if target.exists() else 'failed'} in "
+                  f"{time.monotonic() - started:.1f} s", file=sys.stderr, flush=True)
     return target

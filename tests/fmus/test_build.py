@@ -4,6 +4,7 @@ the slave class (flags, default experiment, ranges)."""
 from __future__ import annotations
 
 import json
+import re
 import sys
 import textwrap
 from xml.etree.ElementTree import fromstring
@@ -114,3 +115,14 @@ def test_the_cache_index_spares_the_import_walk_until_a_source_changes(tmp_path,
         m.setattr(build, "vendored_modules", no_walk)
         with pytest.raises(AssertionError, match="the import walk ran"):
             spec.source_hash(index=index)
+
+
+def test_a_first_use_build_says_so_on_stderr_and_a_cached_fmu_says_nothing(tmp_path, capsys):
+    from flexlink.fmus.build import cached_fmu
+
+    path = cached_fmu("csmc", tmp_path)
+    err = capsys.readouterr().err
+    assert err.startswith("flexlink: building the csmc FMU (FlexlinkCsmc) on first use")
+    assert re.search(r" done in \d+\.\d s\n$", err)
+    assert cached_fmu("csmc", tmp_path) == path
+    assert capsys.readouterr().err == ""
