@@ -18,7 +18,7 @@ import sys
 from collections.abc import Sequence
 from urllib.parse import urlparse
 
-__all__ = ["spawn", "prestart", "take_prestarted", "rerun_wanted", "parse_rerun_mode",
+__all__ = ["spawn", "spawn_port", "prestart", "take_prestarted", "rerun_wanted", "parse_rerun_mode",
            "split_url", "DEFAULT_URL", "DEFAULT_MODE"]
 
 #: What ``cosim run`` records to without ``--rerun``.
@@ -26,6 +26,21 @@ DEFAULT_MODE = "save"
 
 #: Where ``--rerun connect`` sends without a URL (the viewer's default).
 DEFAULT_URL = "rerun+http://127.0.0.1:9876/proxy"
+
+
+def spawn_port() -> int:
+    """The port ``--rerun spawn`` starts a viewer on, or finds one on:
+    ``FLEXLINK_RERUN_PORT`` (default 9876, the viewer's own)."""
+    import os
+
+    text = os.environ.get("FLEXLINK_RERUN_PORT", "9876")
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 < port < 65536:
+        raise ValueError(f"FLEXLINK_RERUN_PORT={text!r}: must be a TCP port, 1 to 65535")
+    return port
 
 _PRESTARTED: list[subprocess.Popen] = []
 
@@ -78,6 +93,8 @@ def parse_rerun_mode(text: str) -> tuple[str, str | None]:
             f"--rerun {text!r}: allowed: save, spawn, connect, connect=URL, off")
     if url:
         split_url(url)
+    if mode == "spawn":
+        spawn_port()  # a bad FLEXLINK_RERUN_PORT is an option's problem too
     return mode, (url or None)
 
 

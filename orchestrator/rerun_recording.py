@@ -108,8 +108,10 @@ class Recording:
             self.path = Path(out_dir) / "run.rrd"
             self.rec.save(self.path)
         elif mode == "spawn":
+            from .rerun_process import spawn_port
+
             try:
-                self.rec.spawn()
+                self.rec.spawn(port=spawn_port())
             except Exception as exc:  # noqa: BLE001 - no viewer: warn and go on
                 reason = str(exc).strip().splitlines()[0] if str(exc).strip() else repr(exc)
                 warn(f"could not start the Rerun viewer ({reason}); the run goes on without "

@@ -43,7 +43,7 @@ from .rerun_recording import (
 __all__ = [
     "RerunSink", "BEAM_EXAGGERATION", "BEAM_FRAME_INTERVAL", "BEAM_VIEW_HALF_WIDTH",
     "BEAM_COLOURS", "DEFAULT_URL", "parse_rerun_mode", "blueprint_for",
-    "viewer_reachable", "split_url", "CLOSE_TIMEOUT",
+    "viewer_reachable", "viewer_in_use", "split_url", "CLOSE_TIMEOUT",
 ]
 
 #: How long the recording may take to finish after the run [s] (a signal cuts it short).
@@ -75,6 +75,16 @@ def viewer_reachable(url: str, timeout: float = 0.5) -> bool:
     except OSError:
         return False
     return len(reply) >= 4 and reply[3] == 4  # frame type 4: SETTINGS
+
+
+def viewer_in_use(port: int) -> str | None:
+    """What ``--rerun spawn`` says when a viewer already listens on ``port`` (rerun then
+    streams into it instead of starting another); ``None`` when none does."""
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    if not viewer_reachable(url):
+        return None
+    return (f"a Rerun viewer already listens at 127.0.0.1:{port}: the run streams into it "
+            "(set FLEXLINK_RERUN_PORT to start one of its own on another port)")
 
 
 class RerunSink(Observer):
@@ -117,6 +127,10 @@ class RerunSink(Observer):
                 warn(f"no Rerun viewer listening at {url}; the run goes on without live "
                      "signals")
                 self.mode = "off"
+        if mode == "spawn":
+            notice = viewer_in_use(rerun_process.spawn_port())
+            if notice:
+                warn(notice)
         if self.mode == "off":
             return
         header = {"mode": mode, "out_dir": str(out_dir), "roles": roles, "theta_d": theta_d,

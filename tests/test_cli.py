@@ -284,8 +284,17 @@ def test_unreachable_viewer_warns_and_the_run_goes_on(runner, tmp_path):
     assert time.perf_counter() - start < 30  # no gRPC retry stall
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def test_viewer_that_cannot_start_warns_and_the_run_goes_on(fmu_cache, tmp_path):
-    env = {**_env(fmu_cache), "PATH": "/usr/bin:/bin"}  # no 'rerun' executable
+    # no 'rerun' executable, and a port no viewer of this machine holds (9876 may be)
+    env = {**_env(fmu_cache), "PATH": "/usr/bin:/bin", "FLEXLINK_RERUN_PORT": str(_free_port())}
     proc = subprocess.run(
         [sys.executable, "-m", "flexlink.cli", "cosim", "run", "--stop", "0.2", "--rerun",
          "spawn", "--out", str(tmp_path / "spawn")],

@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 
 import numpy as np
+import pytest
 import rerun.blueprint as rrb
 from flexlink.orchestrator.rerun_sink import BEAM_VIEW_HALF_WIDTH, blueprint_for
 
@@ -83,3 +84,36 @@ def test_beam_view_is_framed_on_the_whole_reach():
 def test_blueprint_of_a_system_without_a_plant_still_opens():
     views = _views(blueprint_for({"controller": "c"}, ["c.tau"], None, False))
     assert [v.name for v in views] == ["Torque tau [N m]"]
+
+
+def test_spawn_says_when_a_viewer_already_holds_its_port(monkeypatch):
+    import socket
+    import threading
+
+    from flexlink.orchestrator.rerun_process import parse_rerun_mode, spawn_port
+    from flexlink.orchestrator.rerun_sink import viewer_in_use
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(4)
+    port = server.getsockname()[1]
+
+    def answer():  # the server's half of an HTTP/2 handshake, as a viewer's gRPC server
+        conn, _ = server.accept()
+        conn.recv(1024)
+        conn.sendall(bytes([0, 0, 0, 4, 0, 0, 0, 0, 0]))
+        conn.close()
+
+    thread = threading.Thread(target=answer, daemon=True)
+    thread.start()
+    assert viewer_in_use(port) == (f"a Rerun viewer already listens at 127.0.0.1:{port}: the "
+                                   "run streams into it (set FLEXLINK_RERUN_PORT to start one "
+                                   "of its own on another port)")
+    thread.join(5)
+    server.close()
+    assert viewer_in_use(port) is None  # nobody listens now
+    monkeypatch.setenv("FLEXLINK_RERUN_PORT", str(port))
+    assert spawn_port() == port
+    monkeypatch.setenv("FLEXLINK_RERUN_PORT", "98765")
+    with pytest.raises(ValueError, match=r"FLEXLINK_RERUN_PORT='98765': must be a TCP port"):
+        parse_rerun_mode("spawn")
