@@ -37,7 +37,7 @@ from .metrics import ESTIMATED_STATES
 
 __all__ = ["Recording", "serve", "blueprint_for", "BEAM_EXAGGERATION", "BEAM_FRAME_INTERVAL",
            "BEAM_VIEW_HALF_WIDTH", "BEAM_COLOURS", "HEADER", "COLUMNS", "BLOCK", "END",
-           "frame"]
+           "frame", "ESTIMATE_STARTUP", "MILLIMETRE_VARIABLES", "PAPER_NAMES"]
 
 #: Factor applied to the elastic deflection in the beam picture.
 BEAM_EXAGGERATION = 20.0
@@ -52,6 +52,15 @@ BEAM_COLOURS = {"link": (66, 135, 245), "payload": (255, 0, 255), "hub": (255, 2
 _ACTUAL, _ESTIMATE, _REFERENCE = (235, 235, 235), (240, 70, 70), (80, 150, 255)
 #: Simulated time between two beam pictures [s].
 BEAM_FRAME_INTERVAL = 0.01
+#: The observer's start-up [s] (its start-up stage and the controllers' ``t_on``): its
+#: estimates before it go to a panel of their own, so that their transient (tens of
+#: rad/s, tenths of a metre) does not set the scale of the estimate panels.
+ESTIMATE_STARTUP = 0.02
+#: Variables recorded in millimetres (mm, mm/s), as the command line prints lengths.
+MILLIMETRE_VARIABLES = frozenset({"tip_deflection", "q1", "q2", "q1_dot", "q2_dot",
+                                  "q1_hat", "q1_dot_hat"})
+#: The paper's names of the states, for legends and titles (its q21 is the plant's q1).
+PAPER_NAMES = {"theta": "theta", "q1": "q21", "theta_dot": "theta_dot", "q1_dot": "q21_dot"}
 _BEAM_POINTS = 41
 
 
@@ -162,6 +171,8 @@ class Recording:
     def start(self, columns, grid=None) -> None:
         self.columns = list(columns)
         self._index = {c: i for i, c in enumerate(self.columns)}
+        self._display_scale = np.array(
+            [1e3 if c.partition(".")[2] in MILLIMETRE_VARIABLES else 1.0 for c in self.columns])
         if self.mode == "off":
             return
         rr = self.rr
@@ -173,9 +184,18 @@ class Recording:
             for instance, variable, colour, what in ((plant, true, _ACTUAL, "actual"),
                                                      (observer, est, _ESTIMATE, "estimate")):
                 if instance and f"{instance}.{variable}" in self._index:
+                    name = PAPER_NAMES[true]
                     rr.log(f"/{instance}/{variable}",
-                           rr.SeriesLines(colors=[colour], names=[f"{true} ({what})"]),
+                           rr.SeriesLines(colors=[colour], names=[f"{name} ({what})"]),
                            static=True, recording=self.rec)
+                    if instance == observer:
+                        rr.log(f"/observer_startup/{variable}",
+                               rr.SeriesLines(colors=[colour], names=[f"{name} (estimate)"]),
+                               static=True, recording=self.rec)
+            if plant and observer and f"{observer}.{est}" in self._index:
+                rr.log(f"/estimation_error/{true}",
+                       rr.SeriesLines(names=[f"{PAPER_NAMES[true]} error"]), static=True,
+                       recording=self.rec)
         if self.theta_d is not None:
             rr.log("/reference/theta_d", rr.SeriesLines(colors=[_REFERENCE], names=["theta_d"]),
                    static=True, recording=self.rec)
@@ -185,10 +205,20 @@ class Recording:
         if self.mode == "off" or len(times) == 0:
             return
         rr = self.rr
-        index = [rr.TimeColumn("time", duration=np.asarray(times, dtype=float))]
+        times = np.asarray(times, dtype=float)
+        index = [rr.TimeColumn("time", duration=times)]
+        values = values * self._display_scale  # a copy: SI in results.csv, mm here
+        observer = self.roles.get("observer")
+        first = int(np.searchsorted(times, ESTIMATE_STARTUP - 1e-9))  # first after start-up
         for i, name in enumerate(self.columns):
-            rr.send_columns("/" + name.replace(".", "/"), indexes=index,
-                            columns=rr.Scalars.columns(scalars=values[:, i]), recording=self.rec)
+            instance, _, variable = name.partition(".")
+            path = "/" + name.replace(".", "/")
+            if instance == observer and variable in ESTIMATED_STATES and first > 0:
+                self._send(f"/observer_startup/{variable}", times[:first], values[:first, i])
+                self._send(path, times[first:], values[first:, i])
+            else:
+                rr.send_columns(path, indexes=index, columns=rr.Scalars.columns(
+                    scalars=values[:, i]), recording=self.rec)
         if self.theta_d is not None:
             rr.send_columns("/reference/theta_d", indexes=index,
                             columns=rr.Scalars.columns(scalars=np.full(len(times), self.theta_d)),
@@ -198,11 +228,16 @@ class Recording:
             for est, true in ESTIMATED_STATES.items():
                 a, b = f"{observer}.{est}", f"{plant}.{true}"
                 if a in self._index and b in self._index:
-                    err = values[:, self._index[a]] - values[:, self._index[b]]
-                    rr.send_columns(f"/estimation_error/{true}", indexes=index,
-                                    columns=rr.Scalars.columns(scalars=err), recording=self.rec)
+                    err = values[first:, self._index[a]] - values[first:, self._index[b]]
+                    self._send(f"/estimation_error/{true}", times[first:], err)
         if self._beam is not None:
-            self._draw_beam(times, values)
+            self._draw_beam(times, values / self._display_scale)
+
+    def _send(self, path: str, times: np.ndarray, scalars: np.ndarray) -> None:
+        if len(times):
+            self.rr.send_columns(path, indexes=[self.rr.TimeColumn("time", duration=times)],
+                                 columns=self.rr.Scalars.columns(scalars=scalars),
+                                 recording=self.rec)
 
     def _draw_beam(self, times, values) -> None:
         rr = self.rr
@@ -270,7 +305,8 @@ def blueprint_for(roles: dict[str, str], columns: list[str], length: float | Non
     def series(name, *paths):
         return rrb.TimeSeriesView(name=name, origin="/", contents=list(paths))
 
-    def estimated(label, unit, true):
+    def estimated(unit, true):
+        label = PAPER_NAMES[true]
         est = next(e for e, t in ESTIMATED_STATES.items() if t == true)
         actual = series(f"{label}: actual and estimated [{unit}]", f"/{plant}/{true}",
                         f"/{observer}/{est}")
@@ -296,13 +332,19 @@ def blueprint_for(roles: dict[str, str], columns: list[str], length: float | Non
                     if has(observer, "theta_hat") else hub)
     right = []
     if has(plant, "tip_deflection"):
-        right.append(series("Tip deflection W(L,t) [m]", f"/{plant}/tip_deflection"))
+        right.append(series("Tip deflection W(L,t) [mm]", f"/{plant}/tip_deflection"))
     if has(controller, "tau"):
         right.append(series("Torque tau [N m]", f"/{controller}/tau"))
-    for label, unit, true in (("q21", "m", "q1"), ("theta_dot", "rad/s", "theta_dot"),
-                              ("q21_dot", "m/s", "q1_dot")):
+    for unit, true in (("mm", "q1"), ("rad/s", "theta_dot"), ("mm/s", "q1_dot")):
         if has(plant, true):
-            right.append(estimated(label, unit, true))
+            right.append(estimated(unit, true))
+    startup = [series(f"{PAPER_NAMES[true]} estimate, start-up (t < {ESTIMATE_STARTUP:g} s) "
+                      f"[{unit}]", f"/observer_startup/{est}")
+               for (est, true), unit in zip(ESTIMATED_STATES.items(),
+                                            ("rad", "mm", "rad/s", "mm/s"), strict=True)
+               if has(observer, est)]
+    if startup:
+        right.append(rrb.Tabs(*startup, active_tab=0))
     for variable, label in (("s", "Sliding variable s [rad/s]"),
                             ("phi", "Boundary layer Phi [rad/s]"),
                             ("eta", "eta (fuzzy-tuned) [rad/s^2]"),

@@ -174,20 +174,27 @@ def test_rrd_signals_equal_the_csv_and_blueprint_is_present(runner, tmp_path):
         times = batch.column("time").cast("int64").to_numpy() / 1e9
         values = [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
         logged.setdefault(chunk.entity_path, []).extend(zip(times, values, strict=True))
-    for name in ("plant.theta", "plant.tip_deflection", "controller.tau", "observer.theta_hat",
-                 "controller.s", "controller.phi"):
+    from flexlink.orchestrator.rerun_recording import ESTIMATE_STARTUP
+
+    startup = data[:, 0] < ESTIMATE_STARTUP - 1e-9
+    for name, scale in (("plant.theta", 1.0), ("plant.tip_deflection", 1e3),  # mm
+                        ("controller.tau", 1.0), ("controller.s", 1.0), ("controller.phi", 1.0),
+                        ("observer.theta_hat", 1.0)):
         series = sorted(logged["/" + name.replace(".", "/")])
         t, v = np.array(series).T
-        np.testing.assert_allclose(t, data[:, 0], atol=1e-9)
-        np.testing.assert_array_equal(v, data[:, header.index(name)])
+        rows = ~startup if name.startswith("observer.") else slice(None)
+        np.testing.assert_allclose(t, data[rows, 0], atol=1e-9)
+        np.testing.assert_array_equal(v, scale * data[rows, header.index(name)])
+    early = np.array(sorted(logged["/observer_startup/theta_hat"])).T
+    np.testing.assert_array_equal(early[1], data[startup, header.index("observer.theta_hat")])
     assert "/estimation_error/theta" in logged and "/reference/theta_d" in logged
     blueprints = reader.blueprints()
     assert blueprints
     views = {c.entity_path for c in reader.stream(store=blueprints[0])
              if c.entity_path.startswith("/view/") and c.entity_path.count("/") == 2}
     # CSMC: the beam, hub angle (+ its error), tip, torque, q21 / theta_dot / q21_dot
-    # against their estimates (+ each error), s, Phi
-    assert len(views) == 13
+    # against their estimates (+ each error), s, Phi, the 4 start-up estimates
+    assert len(views) == 17
 
 
 def test_two_runs_give_identical_csv(runner, tmp_path):

@@ -36,15 +36,18 @@ def test_fsmc_layout_has_one_panel_per_signal_scale():
     views = _views(blueprint_for(ROLES, PLANT + OBSERVER + FSMC, 2.3, True))
     series = [v for v in views if v.class_identifier == "TimeSeries"]
     names = [v.name for v in series]
-    for wanted in ("Hub angle theta and theta_d [rad]", "Tip deflection W(L,t) [m]",
-                   "Torque tau [N m]", "q21: actual and estimated [m]",
+    for wanted in ("Hub angle theta and theta_d [rad]", "Tip deflection W(L,t) [mm]",
+                   "Torque tau [N m]", "q21: actual and estimated [mm]",
                    "theta_dot: actual and estimated [rad/s]",
-                   "q21_dot: actual and estimated [m/s]", "Sliding variable s [rad/s]",
+                   "q21_dot: actual and estimated [mm/s]", "Sliding variable s [rad/s]",
                    "Boundary layer Phi [rad/s]", "eta (fuzzy-tuned) [rad/s^2]",
                    "alpha (V2 law) [rad/s^2]", "theta estimation error [rad]",
-                   "q21 estimation error [m]"):
+                   "q21 estimation error [mm]",
+                   # the observer's start-up transient, on panels of its own
+                   "q21 estimate, start-up (t < 0.02 s) [mm]",
+                   "theta_dot estimate, start-up (t < 0.02 s) [rad/s]"):
         assert wanted in names
-    assert len(names) == len(set(names)) == 14
+    assert len(names) == len(set(names)) == 18
     # s, Phi, eta, alpha (and every other signal) have a panel of their own
     controller = [n for n in names if n.startswith(("Sliding", "Boundary", "eta (", "alpha ("))]
     assert len(controller) == 4
@@ -55,7 +58,8 @@ def test_fsmc_layout_has_one_panel_per_signal_scale():
 def test_csmc_layout_leaves_out_what_the_csmc_does_not_output():
     names = [v.name for v in _views(blueprint_for(ROLES, PLANT + OBSERVER + CSMC, 2.3, True))]
     assert not any(n.startswith(("eta (", "alpha (")) for n in names)
-    assert len(names) == 13  # the beam, 2 hub-angle, tip, torque, 3 x 2 estimates, s, Phi
+    assert len(names) == 17  # the beam, 2 hub-angle, tip, torque, 3 x 2 estimates, s, Phi,
+    # 4 start-up estimates
 
 
 def test_without_an_observer_there_are_no_estimate_panels():
@@ -65,7 +69,7 @@ def test_without_an_observer_there_are_no_estimate_panels():
     views = _views(blueprint_for(roles, columns, 2.3, False))
     names = [v.name for v in views]
     assert not any("estimat" in n for n in names)
-    assert "q21 [m]" in names and "Hub angle theta and theta_d [rad]" in names
+    assert "q21 [mm]" in names and "Hub angle theta and theta_d [rad]" in names
     hub = next(v for v in views if v.name.startswith("Hub angle"))
     assert hub.contents == ["/arm/theta"]
 
