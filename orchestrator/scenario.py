@@ -110,11 +110,12 @@ class ScenarioOptions:
             stop_name="--stop" if self.stop is not None else "stop")
 
     def set_point_problems(self) -> list[str]:
+        theta_d = self.theta_d
+        if theta_d is None:
+            return []  # (and the controllers' module, which imports scipy, stays unloaded)
         from ..fmus.controllers.sliding import THETA_D_MAX  # the controllers' own bound
 
-        theta_d = self.theta_d
-        if theta_d is not None and not (math.isfinite(theta_d) and theta_d != 0.0
-                                        and abs(theta_d) <= THETA_D_MAX):
+        if not (math.isfinite(theta_d) and theta_d != 0.0 and abs(theta_d) <= THETA_D_MAX):
             return [f"--theta-d {theta_d!r}: must be non-zero (the FSMC normalises the "
                     f"error by theta_d) and within +-{THETA_D_MAX:.6g} rad (ten turns)"]
         return []
