@@ -13,7 +13,12 @@ import inspect
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["State", "ALLOWED_STATES", "CALLS_IN", "FMI_METHODS", "fmi_call", "placeholders"]
+__all__ = ["State", "ALLOWED_STATES", "CALLS_IN", "FMI_METHODS", "FmuError", "fmi_call",
+           "placeholders"]
+
+
+class FmuError(ValueError):
+    """A bad input, parameter, step or call that the FMU reports as ``fmi2Error``."""
 
 
 class State(enum.Enum):

@@ -60,7 +60,7 @@ import copy
 import math
 import sys
 import weakref
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
@@ -69,7 +69,15 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
 from .layout import Layout
-from .lifecycle import ALLOWED_STATES, CALLS_IN, FMI_METHODS, State, fmi_call, placeholders
+from .lifecycle import (
+    ALLOWED_STATES,
+    CALLS_IN,
+    FMI_METHODS,
+    FmuError,
+    State,
+    fmi_call,
+    placeholders,
+)
 from .table import (
     ParameterProblem,
     Validator,
@@ -79,6 +87,7 @@ from .table import (
     strictly_above,
     strictly_below,
 )
+from .typed_access import getter_of, setter_of
 
 __all__ = [
     "ALLOWED_STATES",
@@ -114,78 +123,8 @@ def pin_module_globals(namespace: dict) -> None:
     _PINNED.append(namespace)
 
 
-class FmuError(ValueError):
-    """A bad input, parameter, step or call that the FMU reports as ``fmi2Error``."""
-
-
 # ---------------------------------------------------------------- layout
 _PYTHONFMU_CLASS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
-
-
-def _getter(type_name: str, convert: Callable) -> Callable:
-    """The body of ``fmi2Get<type_name>`` (one function per type: no per-call dispatch)."""
-
-    def get(self, vrs: Iterable[int]) -> list:
-        if self._stale:
-            if self._state is _S:  # _outputs_needed's common case, without the call
-                self.refresh_outputs()
-                self._stale = False
-            else:
-                self._outputs_needed()
-        vrs = tuple(vrs)
-        getter = self._layout.get_plans[type_name].get(vrs)
-        if getter is None:
-            try:
-                getter = self._layout.get_plan(type_name, vrs)
-            except KeyError as exc:
-                raise FmuError(f"value reference {exc.args[0]} is not a {type_name} variable"
-                               ) from None
-        return list(map(convert, getter(self)))
-
-    get.__name__ = f"get_{type_name.lower()}"
-    get.__qualname__ = f"TableSlave.{get.__name__}"
-    return get
-
-
-def _setter(type_name: str, convert: Callable) -> Callable:
-    """The body of ``fmi2Set<type_name>``: a known list of inputs is set without checks."""
-
-    def set_(self, vrs: Iterable[int], values: Iterable) -> None:
-        vrs = tuple(vrs)
-        if type(values) is not list:
-            values = list(values)
-        state = self._state
-        plan = self._layout.set_plans[type_name].get(vrs)
-        if (plan is not None and (plan.inputs_only or state is _I or state is _M)
-                and len(values) == len(plan.names)):
-            changed = plan.names
-            if len(changed) == 1:  # most lists are one input (a zip costs more than the set)
-                setattr(self, changed[0], convert(values[0]))
-            else:
-                for name, value in zip(changed, values):  # noqa: B905 - lengths equal (checked)
-                    setattr(self, name, convert(value))
-            feedthrough = plan.feedthrough
-        else:  # a list not met yet (or parameters after initialization): check each
-            names, settable = self._layout.of_type[type_name], self._settable
-            changed = []
-            for vr, value in zip(vrs, values, strict=True):
-                name = names.get(vr)
-                if name not in settable:
-                    self._not_settable(type_name, vr, name, value)
-                setattr(self, name, convert(value))
-                changed.append(name)
-            self._layout.remember_set(type_name, vrs, changed)
-            feedthrough = not self._layout.feedthrough.isdisjoint(changed)
-        if state is _S:
-            if feedthrough:
-                self._stale = True
-            self.on_inputs_changed(changed)
-        elif state is not _E:
-            self._stale = True
-
-    set_.__name__ = f"set_{type_name.lower()}"
-    set_.__qualname__ = f"TableSlave.{set_.__name__}"
-    return set_
 
 
 #: Key of the class that made a state (a state restores only into its own FMU).
@@ -454,15 +393,15 @@ class TableSlave(Fmi2Slave):
                            f"(tried to set {value!r})")
         raise FmuError(f"{name} is an output: it cannot be set (tried {value!r})")
 
-    # The entry points of the four types, made by _getter and _setter.
-    get_real = fmi_call("fmi2GetReal", placeholders(math.nan))(_getter("Real", float))
-    get_integer = fmi_call("fmi2GetInteger", placeholders(0))(_getter("Integer", int))
-    get_boolean = fmi_call("fmi2GetBoolean", placeholders(False))(_getter("Boolean", bool))
-    get_string = fmi_call("fmi2GetString", placeholders(""))(_getter("String", str))
-    set_real = fmi_call("fmi2SetReal")(_setter("Real", float))
-    set_integer = fmi_call("fmi2SetInteger")(_setter("Integer", int))
-    set_boolean = fmi_call("fmi2SetBoolean")(_setter("Boolean", bool))
-    set_string = fmi_call("fmi2SetString")(_setter("String", str))
+    # The entry points of the four types, made by getter_of and setter_of.
+    get_real = fmi_call("fmi2GetReal", placeholders(math.nan))(getter_of("Real", float))
+    get_integer = fmi_call("fmi2GetInteger", placeholders(0))(getter_of("Integer", int))
+    get_boolean = fmi_call("fmi2GetBoolean", placeholders(False))(getter_of("Boolean", bool))
+    get_string = fmi_call("fmi2GetString", placeholders(""))(getter_of("String", str))
+    set_real = fmi_call("fmi2SetReal")(setter_of("Real", float))
+    set_integer = fmi_call("fmi2SetInteger")(setter_of("Integer", int))
+    set_boolean = fmi_call("fmi2SetBoolean")(setter_of("Boolean", bool))
+    set_string = fmi_call("fmi2SetString")(setter_of("String", str))
 
     # ------------------------------------------------------------ FMU state
     def _run_state(self) -> dict:
