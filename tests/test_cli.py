@@ -311,21 +311,23 @@ def test_viewer_that_cannot_start_warns_and_the_run_goes_on(fmu_cache, tmp_path)
     assert (tmp_path / "spawn" / "results.csv").exists()
 
 
+def _fake_rerun(tmp_path, monkeypatch, script: str) -> None:
+    """A ``rerun`` on PATH that runs the shell ``script`` instead of the viewer."""
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    fake = bindir / "rerun"
+    fake.write_text(f"#!/bin/sh\n{script}\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bindir}:{os.environ['PATH']}")
+
+
 def test_view_opens_a_saved_run_in_the_viewer(runner, tmp_path, monkeypatch):
     result, out = _run(runner, tmp_path, "--stop", "0.1")
     assert result.exit_code == 0, result.output
-    bindir = tmp_path / "bin"
-    bindir.mkdir()
     called = tmp_path / "called.txt"
-    fake = bindir / "rerun"
-    fake.write_text(f"#!/bin/sh\necho \"$@\" > {called}\n")
-    fake.chmod(0o755)
-    monkeypatch.setenv("PATH", f"{bindir}:{os.environ['PATH']}")
+    _fake_rerun(tmp_path, monkeypatch, f'echo "$@" > {called}')
     viewed = runner.invoke(main, ["view", str(out)])
-    assert viewed.exit_code == 0, viewed.output
-    deadline = time.monotonic() + 10
-    while not called.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    assert viewed.exit_code == 0, viewed.output  # once the viewer has ended
     assert called.read_text().strip() == str(out / "run.rrd")
     missing = runner.invoke(main, ["view", str(tmp_path / "nowhere")])
     assert missing.exit_code == 2 and "no run.rrd there" in missing.output
@@ -335,14 +337,9 @@ def test_view_refuses_a_corrupt_recording_and_reports_a_failing_viewer(runner, t
                                                                        monkeypatch):
     result, out = _run(runner, tmp_path, "--stop", "0.1")
     assert result.exit_code == 0, result.output
-    bindir = tmp_path / "bin"
-    bindir.mkdir()
     called = tmp_path / "called.txt"
-    fake = bindir / "rerun"
-    fake.write_text(f"#!/bin/sh\ntouch {called}\necho 'INFO starting' >&2\n"
-                    "echo 'Error: neither WAYLAND_DISPLAY nor DISPLAY is set.' >&2\nexit 3\n")
-    fake.chmod(0o755)
-    monkeypatch.setenv("PATH", f"{bindir}:{os.environ['PATH']}")
+    _fake_rerun(tmp_path, monkeypatch, f"touch {called}\necho 'INFO starting' >&2\n"
+                "echo 'Error: neither WAYLAND_DISPLAY nor DISPLAY is set.' >&2\nexit 3")
     failed = runner.invoke(main, ["view", str(out)])
     assert failed.exit_code == 1
     assert ("the Rerun viewer exited with status 3: Error: neither WAYLAND_DISPLAY nor "
