@@ -163,11 +163,50 @@ def _fmt(value, scale=1.0, unit="", digits=3) -> str:
     return "n/a" if value is None else f"{value * scale:.{digits}f} {unit}".rstrip()
 
 
+def what_ran(summary: dict) -> list[str]:
+    """The lines that say what ran: the header (controller, states, plant modes, sensor,
+    observer kind, master, step), then one line per parameter an option set
+    implicitly (``summary["implicit_parameters"]``)."""
+    from flexlink.orchestrator.system import _toml_value
+
+    def text(value) -> str:
+        return "none" if value is None else str(value)
+
+    lines = [f"ran: controller {text(summary.get('controller'))}, states "
+             f"{text(summary.get('states'))}, plant modes {text(summary.get('plant_modes'))}, "
+             f"sensor {text(summary.get('sensor'))}, observer "
+             f"{text(summary.get('observer_kind'))}, master {text(summary.get('master'))}, "
+             f"step {summary['step']:g} s"]
+    bound = [(f"{b['parameter']} = {_toml_value(b['value'])}", b["bound_by"])
+             for b in summary.get("implicit_parameters") or ()]
+    width = max((len(setting) for setting, _ in bound), default=0)
+    lines += [f"  {setting:<{width}}  (from {cause})" for setting, cause in bound]
+    return lines
+
+
+def settling_text(summary: dict) -> str:
+    """The settling time, or why there is none: never settled, too short to tell, no
+    set-point (:func:`~flexlink.orchestrator.metrics.settling_verdict`)."""
+    from flexlink.orchestrator.metrics import NEVER_SETTLED, REST_FROM, TOO_SHORT
+
+    verdict, end = summary.get("settling"), summary.get("final_time")
+    if summary["settling_time"] is not None:
+        return _fmt(summary["settling_time"], unit="s")
+    if verdict == NEVER_SETTLED:
+        return f"n/a: never settled (outside the 2 % band at the end, {end:g} s)"
+    if verdict == TOO_SHORT:
+        ends = "reached no point" if end is None else f"ends at {end:g} s"
+        return f"n/a: too short to tell (the run {ends}, before {REST_FROM:g} s)"
+    return "n/a (no set-point)"
+
+
 def _print_summary(summary: dict, out_dir: Path, roles: dict) -> None:
     from flexlink.orchestrator.metrics import REST_FROM
 
+    for line in what_ran(summary):
+        click.echo(line)
     rows = [
-        ("2 % settling time", _fmt(summary["settling_time"], unit="s")),
+        ("2 % settling time", settling_text(summary)),
         ("overshoot", _fmt(summary["overshoot"], unit="%", digits=2)),
         ("max |tip deflection|", _fmt(summary["max_abs_tip_deflection"], 1e3, "mm")),
         ("max |torque|", _fmt(summary["max_abs_torque"], unit="N m", digits=1)),

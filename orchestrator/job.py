@@ -28,7 +28,8 @@ from .stopping import StopRequest, exit_code_for
 from .system import CONTROLLERS, SystemSpec
 
 __all__ = ["JobOutcome", "ResultsWriteError", "run_job", "summarise_job", "job_summary",
-           "roles_of", "set_point_of", "write_csv", "strict_json"]
+           "roles_of", "set_point_of", "write_csv", "strict_json", "describe_system",
+           "start_value"]
 
 
 class ResultsWriteError(RuntimeError):
@@ -79,6 +80,46 @@ def set_point_of(spec: SystemSpec, sim: CoSimulation, roles: dict[str, str]) -> 
         if var.name == "theta_d":
             return float(var.start)
     return None
+
+
+def start_value(spec: SystemSpec, sim: CoSimulation, instance: str, name: str):
+    """Parameter ``name`` of ``instance``: as the system sets it, else its FMU's start
+    value (typed as the model description declares it); ``None`` when neither."""
+    inst = spec.instances[instance]
+    if name in inst.parameters:
+        return inst.parameters[name]
+    for var in sim.descriptions[inst.fmu].modelVariables:
+        if var.name == name:
+            kind = {"Real": float, "Integer": int, "String": str}.get(var.type)
+            if var.type == "Boolean":
+                return str(var.start).lower() in ("true", "1")
+            return kind(var.start) if kind and var.start is not None else var.start
+    return None
+
+
+def describe_system(sim: CoSimulation) -> dict:
+    """What ran, in the terms of ``cosim run``'s options: ``controller`` (its FMU),
+    ``states`` (``observer`` or ``true``: what the controller reads), ``plant_modes``,
+    ``sensor`` (``ideal``, or the FMU between the plant and the observer),
+    ``observer_kind``; ``None`` for a role the system lacks. The master and the step
+    are the summary's own ``master`` and ``step``."""
+    spec = sim.spec
+    roles = roles_of(spec)
+    controller, observer, plant = (roles.get(r) for r in ("controller", "observer", "plant"))
+    states = None
+    if controller is not None:
+        sources = {c.source_instance for c in spec.connections
+                   if c.target_instance == controller}
+        states = ("observer" if observer in sources else "true" if plant in sources
+                  else None)
+    sensor = roles.get("sensor")
+    return {
+        "controller": spec.instances[controller].fmu if controller else None,
+        "states": states,
+        "plant_modes": start_value(spec, sim, plant, "n_modes") if plant else None,
+        "sensor": spec.instances[sensor].fmu if sensor else "ideal",
+        "observer_kind": start_value(spec, sim, observer, "kind") if observer else None,
+    }
 
 
 def strict_json(summary: dict) -> dict:
@@ -185,4 +226,6 @@ def job_summary(sim: CoSimulation, summary_observer: Summary, result: RunResult,
     summary["theta_d"] = theta_d
     summary["step"] = spec.step
     summary["stop"] = spec.stop
+    summary.update(describe_system(sim))
+    summary["implicit_parameters"] = [b.as_dict() for b in spec.bindings]
     return strict_json(summary)

@@ -15,12 +15,19 @@ import numpy as np
 from .observers import Observer
 
 __all__ = ["settling_time", "summarise", "Summary", "SettlingTime", "ESTIMATED_STATES",
-           "REST_FROM", "RunningRms"]
+           "REST_FROM", "RunningRms", "settling_verdict", "SETTLED", "NEVER_SETTLED",
+           "TOO_SHORT"]
 
 #: From this time on the arm of the paper's runs is at rest (theta within 2 % of
 #: theta_d from about 2.7 s; the last 1.5 s of the 5 s runs): the "at rest" RMS
 #: metrics measure what the loop does to a resting link (chatter, vibration).
 REST_FROM = 3.5
+
+#: What a run's ``settling`` says (``summary.json``): the hub angle settled (the
+#: settling time is given), it ran past :data:`REST_FROM` and still ended outside the
+#: band, or it ended outside the band before :data:`REST_FROM`, when the paper's arm
+#: may still be on its way (no verdict is possible).
+SETTLED, NEVER_SETTLED, TOO_SHORT = "settled", "never settled", "too short to tell"
 
 #: observer output -> the plant output it estimates.
 ESTIMATED_STATES = {
@@ -64,6 +71,25 @@ def settling_time(t: np.ndarray, y: np.ndarray, target: float, band: float = 0.0
     reducer = SettlingTime(target, band)
     reducer.update(t, y)
     return reducer.value
+
+
+def settling_verdict(settling: float | None, final_time: float | None,
+                     rest_from: float = REST_FROM) -> str:
+    """Why a run has the settling time it has: :data:`SETTLED` (it has one),
+    :data:`NEVER_SETTLED` (the run reached ``rest_from``, by when the paper's arm is at
+    rest, and ended outside the band) or :data:`TOO_SHORT` (it ended outside the band
+    before ``rest_from``, or reached no point).
+
+    The settling criterion holds "to the end of the run", so a run that ends outside
+    the band has no settling time either way; what tells a loop that does not settle
+    from one cut short is whether the run lasted as long as the paper's arm needs to
+    come to rest (:data:`REST_FROM`, the window of the at-rest metrics).
+    """
+    if settling is not None:
+        return SETTLED
+    if final_time is None or final_time <= rest_from:
+        return TOO_SHORT
+    return NEVER_SETTLED
 
 
 class RunningRms:
@@ -125,7 +151,8 @@ class Summary(Observer):
         ``max_abs_torque`` [N m], ``max_abs_estimation_error`` (per state, after
         ``skip``), ``rms_torque_at_rest`` [N m] and ``rms_tip_deflection_at_rest``
         [m] (after ``rest_from``; ``None`` for a run that ends before),
-        ``final_time`` [s].
+        ``final_time`` [s], and ``settling``: :func:`settling_verdict` of the
+        settling time (``None`` without a set-point).
     """
 
     def __init__(self, roles: dict[str, str], theta_d: float | None, skip: float = 0.1,
@@ -188,12 +215,14 @@ class Summary(Observer):
             "settling_time": None, "overshoot": None, "max_abs_tip_deflection": None,
             "max_abs_torque": None, "max_abs_estimation_error": None,
             "rms_torque_at_rest": None, "rms_tip_deflection_at_rest": None,
-            "final_time": self._final,
+            "final_time": self._final, "settling": None,
         }
         if self._theta is None or self._final is None:
             return summary
         if self._settling is not None:
             summary["settling_time"] = self._settling.value
+            summary["settling"] = settling_verdict(self._settling.value, self._final,
+                                                   self.rest_from)
             summary["overshoot"] = max(0.0, self._excess) / abs(self.theta_d) * 100.0
         summary["max_abs_tip_deflection"] = self._tip_max
         summary["max_abs_torque"] = self._tau_max

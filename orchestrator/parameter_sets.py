@@ -24,15 +24,16 @@ with both predictions: one marginal point, radius 0.99996, in a grid of 8190).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import ConfigError
-from .system import SystemSpec
+from .system import Binding, SystemSpec
 
 __all__ = ["ParameterSet", "VALIDATED_SETS", "validated_set", "validated_steps",
            "validated_steps_text", "bind_set", "sensor_measurement_model",
-           "SENSOR_OBSERVER_KIND"]
+           "SENSOR_OBSERVER_KIND", "DEFAULT_CAUSES"]
 
 #: The observer kind of a system with a sensor whose observer's ``kind`` is not given
 #: (and no parameter set binds the observer): behind an encoder the Luenberger kind
@@ -142,7 +143,13 @@ def sensor_measurement_model(spec: SystemSpec, roles: dict[str, str]) -> dict[st
     return {"measurement_resolution": resolution(counts), "measurement_noise_std": float(noise)}
 
 
-def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSet | None) -> None:
+#: What :func:`bind_set` names as the cause of a binding when the caller does not say
+#: which option it was: the sensor, the step, the parameter set (by cause).
+DEFAULT_CAUSES = {"sensor": "the sensor", "step": "the step", "set": "the parameter set"}
+
+
+def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSet | None,
+             causes: Mapping[str, str] | None = None) -> list[Binding]:
     """Set the set's parameters on the instances that play each role, the observer's
     ``communication_step`` to the experiment's step (its gain at the start) and, behind
     a sensor, the observer's kind (:data:`SENSOR_OBSERVER_KIND` unless given or bound by
@@ -151,27 +158,52 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
 
     Parameters already given in ``spec`` win over the set (a user's explicit choice).
 
+    Parameters
+    ----------
+    spec : SystemSpec
+        Changed in place; the bindings are appended to ``spec.bindings``.
+    roles : dict
+        :func:`~flexlink.orchestrator.job.roles_of` ``spec``.
+    parameter_set : ParameterSet or None
+    causes : mapping, optional
+        The option behind each kind of binding, as the user gave it: ``"sensor"``
+        (the observer's kind and measurement model), ``"step"`` (its
+        ``communication_step``), ``"set"`` (the parameter set's values); the
+        default names them generically (:data:`DEFAULT_CAUSES`).
+
+    Returns
+    -------
+    list of Binding
+        Every parameter set here (not those the spec gave already), in order.
+
     Raises
     ------
     ConfigError
         If the set names a role the system does not have.
     """
-    wanted: dict[str, dict[str, Any]] = {}
+    named = {**DEFAULT_CAUSES, **(causes or {})}
+    wanted: dict[tuple[str, str], tuple[Any, str]] = {}  # (role, parameter): (value, cause)
+    made: list[Binding] = []
     if "observer" in roles:
-        if "sensor" in roles and (parameter_set is None
-                                  or "observer" not in parameter_set.parameters):
-            spec.instances[roles["observer"]].parameters.setdefault("kind",
-                                                                    SENSOR_OBSERVER_KIND)
-        wanted.setdefault("observer", {})["communication_step"] = spec.step
-        wanted["observer"].update(sensor_measurement_model(spec, roles))
+        observer = spec.instances[roles["observer"]]
+        if ("sensor" in roles and "kind" not in observer.parameters
+                and (parameter_set is None or "observer" not in parameter_set.parameters)):
+            observer.parameters["kind"] = SENSOR_OBSERVER_KIND
+            made.append(Binding(observer.name, "kind", SENSOR_OBSERVER_KIND, named["sensor"]))
+        wanted["observer", "communication_step"] = (spec.step, "step")
+        wanted.update({("observer", name): (value, "sensor")
+                       for name, value in sensor_measurement_model(spec, roles).items()})
     if parameter_set is not None:
         for role, values in parameter_set.parameters.items():
             if role not in roles:
                 raise ConfigError(f"the {parameter_set.master} parameter set at step "
                                   f"{parameter_set.step!r} s sets the {role}, which this "
                                   "system does not have")
-            wanted.setdefault(role, {}).update(values)
-    for role, values in wanted.items():
+            wanted.update({(role, name): (value, "set") for name, value in values.items()})
+    for (role, name), (value, cause) in wanted.items():
         instance = spec.instances[roles[role]]
-        for name, value in values.items():
-            instance.parameters.setdefault(name, value)
+        if name not in instance.parameters:
+            instance.parameters[name] = value
+            made.append(Binding(instance.name, name, value, named[cause]))
+    spec.bindings.extend(made)
+    return made

@@ -75,6 +75,9 @@ class ScenarioOptions:
     extra : tuple of (str, str, object)
         ``(instance, parameter, value)`` set after ``params``: a sweep point's values
         of its ``--grid`` axes (messages name them so).
+    spelling : {"cli", "python"}
+        How messages name the options: ``--step 0.01`` (the command line) or
+        ``step=0.01`` (the keyword arguments of :func:`flexlink.simulate`).
     """
 
     controller: str | None = None
@@ -89,6 +92,15 @@ class ScenarioOptions:
     config: Path | None = None
     system: Mapping[str, Any] | None = field(default=None, compare=False, repr=False)
     extra: tuple[tuple[str, str, Any], ...] = ()
+    spelling: str = field(default="cli", compare=False)
+
+    def option(self, name: str, value: Any = None) -> str:
+        """How a message names option ``name`` (given ``value``): ``--theta-d 0.5`` on the
+        command line, ``theta_d=0.5`` from Python."""
+        if self.spelling == "python":
+            return name if value is None else f"{name}={value!r}"
+        flag = "--" + name.replace("_", "-")
+        return flag if value is None else f"{flag} {value}"
 
     def with_values(self, **changes) -> ScenarioOptions:
         """A copy with some options replaced."""
@@ -106,13 +118,13 @@ class ScenarioOptions:
         return experiment_problems(
             self.step if self.step is not None else DEFAULT_SCENARIO.step,
             self.stop if self.stop is not None else DEFAULT_SCENARIO.stop,
-            step_name="--step" if self.step is not None else "step",
-            stop_name="--stop" if self.stop is not None else "stop")
+            step_name=self.option("step") if self.step is not None else "step",
+            stop_name=self.option("stop") if self.stop is not None else "stop")
 
     def set_point_problems(self) -> list[str]:
         theta_d = self.theta_d
         if theta_d is not None and not (math.isfinite(theta_d) and theta_d != 0.0):
-            return [f"--theta-d {theta_d!r}: must be finite and non-zero (the FSMC "
+            return [f"{self.option('theta_d', theta_d)}: must be finite and non-zero (the FSMC "
                     "normalises the error by theta_d)"]
         return []
 
@@ -195,7 +207,7 @@ def build_system(options: ScenarioOptions,
     if options.theta_d is not None:
         controllers = [n for n, i in spec.instances.items() if i.fmu in CONTROLLERS]
         if not controllers:
-            found.append("--theta-d: the system has no controller instance")
+            found.append(f"{options.option('theta_d')}: the system has no controller instance")
         for name in controllers:
             apply_parameter(spec, name, "theta_d", options.theta_d)
     for inst, name, value in options.overrides()[:len(options.params)]:
@@ -216,10 +228,23 @@ def build_system(options: ScenarioOptions,
              f"{spec.step:g} s (validated steps: {validated_steps_text(master)}); running "
              "the FMUs' defaults")
     try:
-        bind_set(spec, roles_of(spec), parameter_set)
+        bind_set(spec, roles_of(spec), parameter_set, _binding_causes(options, spec))
     except ConfigError as exc:
         found.extend(exc.problems)
     return spec, found
+
+
+def _binding_causes(options: ScenarioOptions, spec: SystemSpec) -> dict[str, str]:
+    """What set each kind of implicit binding, as the user gave it (for
+    :func:`~flexlink.orchestrator.parameter_sets.bind_set`)."""
+    if options.step is not None:
+        step = options.option("step", options.step)
+    else:
+        step = (f"experiment.step = {spec.step!r}" if options.from_file
+                else f"the default step {spec.step!r} s")
+    sensor = (options.option("sensor", options.sensor) if options.sensor is not None
+              else "the system's sensor instance")
+    return {"step": step, "sensor": sensor, "set": options.option("master", options.master)}
 
 
 def parameter_validators(keys) -> dict:

@@ -39,6 +39,7 @@ __all__ = [
     "Connection",
     "InstanceSpec",
     "SystemSpec",
+    "Binding",
     "parse_system",
     "load_system",
     "read_toml",
@@ -138,14 +139,50 @@ class InstanceSpec:
     parameters: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Binding:
+    """A parameter value an option set without the user naming the parameter.
+
+    ``--sensor encoder`` switches the observer to the Kalman kind, ``--master jacobi``
+    binds its validated parameter set, the step sets the observer's
+    ``communication_step``: the summary lists each, and a value the FMU refuses is
+    reported as the option's problem (:attr:`option`), not as a parameter the user
+    never wrote.
+
+    Attributes
+    ----------
+    instance, parameter : str
+        Where the value went.
+    value : object
+        The value.
+    option : str
+        What set it, as the user gave it (``--sensor encoder``, ``--step 0.01``).
+    """
+
+    instance: str
+    parameter: str
+    value: Any
+    option: str
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{"parameter": "observer.kind", "value": "kalman", "bound_by": ...}``."""
+        return {"parameter": f"{self.instance}.{self.parameter}", "value": self.value,
+                "bound_by": self.option}
+
+
 @dataclass
 class SystemSpec:
-    """A whole co-simulation: instances, connections and the experiment."""
+    """A whole co-simulation: instances, connections and the experiment.
+
+    ``bindings`` records the parameters an option set implicitly (see
+    :class:`Binding`); it is not part of the system's file layout.
+    """
 
     instances: dict[str, InstanceSpec]
     connections: list[Connection]
     step: float
     stop: float
+    bindings: list[Binding] = field(default_factory=list, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         """The mapping :func:`parse_system` reads (the file layout)."""

@@ -57,6 +57,7 @@ def check_system(spec: SystemSpec, descriptions: Mapping[str, ModelDescription],
     """
     problems: list[str] = []
     variables: dict[str, dict[str, Any]] = {}
+    bound_by = {(b.instance, b.parameter): b.option for b in spec.bindings}
     for name, inst in spec.instances.items():
         md = descriptions.get(inst.fmu)
         if md is None:
@@ -80,7 +81,7 @@ def check_system(spec: SystemSpec, descriptions: Mapping[str, ModelDescription],
                 well_typed[pname] = value
         # The declared ranges (FMI min/max) and the FMU's own rules, all at once.
         validator = (validators or {}).get(inst.fmu)
-        problems += [f"{name}.{p}" for p in
+        problems += [_parameter_problem(name, p, bound_by) for p in
                      parameter_problems(md.modelVariables, well_typed, validator)]
 
     driven: dict[str, str] = {}
@@ -117,6 +118,18 @@ def check_system(spec: SystemSpec, descriptions: Mapping[str, ModelDescription],
                 problems.append(f"input {name}.{var.name} is not connected")
     if problems:
         raise ConfigError(problems)
+
+
+def _parameter_problem(instance: str, problem, bound_by: Mapping[tuple[str, str], str]) -> str:
+    """``instance.name = value: allowed``; for a value an option bound implicitly, the
+    option's problem: ``--step 0.01: it sets observer.communication_step = 0.01, which
+    must be in [0, 0.0078]``."""
+    option = bound_by.get((instance, problem.name))
+    if option is None:
+        return f"{instance}.{problem}"
+    allowed = problem.allowed
+    tail = f", which {allowed}" if allowed.startswith("must") else f" ({allowed})"
+    return f"{option}: it sets {instance}.{problem.name} = {problem.value!r}{tail}"
 
 
 def feedthrough(md: ModelDescription) -> dict[str, tuple[str, ...]]:

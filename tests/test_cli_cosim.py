@@ -350,7 +350,99 @@ def test_a_zero_set_point_is_exit_2_whichever_way_it_is_given(fmu_cache, tmp_pat
     assert "theta_d" in proc.stderr and "0" in proc.stderr
 
 
-def test_a_step_beyond_the_observer_design_is_exit_2(fmu_cache, tmp_path):
-    proc = _cosim(fmu_cache, tmp_path / "d", "--step", "3", timeout=120)
+def test_a_step_beyond_the_observer_design_is_exit_2_naming_the_step(fmu_cache, tmp_path):
+    """The step sets the observer's communication_step: the refusal names --step (the
+    option the user typed), the value it binds and the observer's allowed range."""
+    proc = _cosim(fmu_cache, tmp_path / "d", "--step", "0.01", timeout=120)
     assert proc.returncode == 2, proc.stderr
-    assert "observer.communication_step = 3.0: must be in [0, 0.0078]" in proc.stderr
+    assert proc.stderr == ("Error: --step 0.01: it sets observer.communication_step = 0.01, "
+                           "which must be in [0, 0.0078]\n")
+    # a value the user gave by name is still reported under its own name
+    proc = _cosim(fmu_cache, tmp_path / "d", "--param", "observer.communication_step=0.01",
+                  timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "Error: observer.communication_step = 0.01: must be in [0, 0.0078]" in proc.stderr
+
+
+# ------------------------------------------------------------- say what ran
+def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache, tmp_path):
+    """--master jacobi binds its validated set (7 parameters, the table's values) and the
+    step binds the observer's communication_step: the printed summary opens with the
+    header and one line per binding; --json and summary.json hold the same."""
+    from flexlink.orchestrator.parameter_sets import validated_set
+
+    out = tmp_path / "d"
+    proc = _cosim(fmu_cache, out, "--master", "jacobi", "--stop", "0.05", "--rerun", "off")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0] == ("ran: controller fsmc, states observer, plant modes 2, sensor ideal, "
+                        "observer luenberger, master jacobi, step 0.001 s")
+    jacobi = validated_set("jacobi", 1e-3).parameters
+    expected = {f"{role}.{k}": v for role, values in jacobi.items() for k, v in values.items()}
+    assert len(expected) == 7
+    bound = [line for line in lines[1:] if line.endswith("(from --master jacobi)")]
+    assert len(bound) == 7
+    for line in bound:
+        name, _, rest = line.strip().partition(" = ")
+        value = rest.rsplit("(from", 1)[0].strip()
+        assert value == ("true" if expected[name] is True else repr(expected[name]))
+    assert ("observer.communication_step = 0.001 (from the default step 0.001 s)"
+            in [" ".join(line.split()) for line in lines])
+    assert lines[9].startswith("2 % settling time")  # header + 8 bindings, then the metrics
+
+    summary = _summary(out)
+    assert {k: summary[k] for k in ("controller", "states", "plant_modes", "sensor",
+                                    "observer_kind", "master", "step")} == {
+        "controller": "fsmc", "states": "observer", "plant_modes": 2, "sensor": "ideal",
+        "observer_kind": "luenberger", "master": "jacobi", "step": 0.001}
+    assert {b["parameter"]: b["value"] for b in summary["implicit_parameters"]
+            if b["bound_by"] == "--master jacobi"} == expected
+    proc = _cosim(fmu_cache, out, "--master", "jacobi", "--stop", "0.05", "--rerun", "off",
+                  "--json")
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout)
+    assert printed["implicit_parameters"] == summary["implicit_parameters"]
+    assert printed["observer_kind"] == "luenberger"
+
+
+def test_an_encoder_switches_the_observer_to_kalman_and_says_so(fmu_cache, tmp_path):
+    """--sensor encoder binds the Kalman kind and the encoder's measurement model (its
+    count angle 2 pi / 4096 at the encoder's default 4096 counts)."""
+    import math
+
+    out = tmp_path / "d"
+    proc = _cosim(fmu_cache, out, "--sensor", "encoder", "--step", "0.0005", "--stop", "0.02",
+                  "--controller", "csmc", "--states", "true", "--plant-modes", "1",
+                  "--rerun", "off")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0] == ("ran: controller csmc, states true, plant modes 1, sensor encoder, "
+                        "observer kalman, master gauss-seidel, step 0.0005 s")
+    assert '  observer.kind = "kalman"' in lines[1] and lines[1].endswith(
+        "(from --sensor encoder)")
+    bound = {b["parameter"]: (b["value"], b["bound_by"])
+             for b in _summary(out)["implicit_parameters"]}
+    assert bound == {
+        "observer.kind": ("kalman", "--sensor encoder"),
+        "observer.communication_step": (0.0005, "--step 0.0005"),
+        "observer.measurement_resolution": (pytest.approx(2 * math.pi / 4096, rel=1e-15),
+                                            "--sensor encoder"),
+        "observer.measurement_noise_std": (0.0, "--sensor encoder"),
+    }
+
+
+@pytest.mark.parametrize(("args", "verdict", "printed"), [
+    # the default loop settles at about 2.7 s: at 0.5 s it is on its way
+    (["--stop", "0.5"], "too short to tell",
+     "n/a: too short to tell (the run ends at 0.5 s, before 3.5 s)"),
+    # the controller switched on 10 ms before the end of a 3.6 s run: the arm has not moved
+    (["--stop", "3.6", "--param", "controller.t_on=3.59"], "never settled",
+     "n/a: never settled (outside the 2 % band at the end, 3.6 s)"),
+])
+def test_a_missing_settling_time_says_why(fmu_cache, tmp_path, args, verdict, printed):
+    out = tmp_path / "d"
+    proc = _cosim(fmu_cache, out, *args, "--states", "true", "--rerun", "off")
+    assert proc.returncode == 0, proc.stderr
+    assert f"2 % settling time                  {printed}" in proc.stdout.splitlines()
+    summary = _summary(out)
+    assert summary["settling_time"] is None and summary["settling"] == verdict

@@ -8,11 +8,15 @@ import numpy as np
 import pytest
 from flexlink.orchestrator.master import RunResult, communication_points, step_length
 from flexlink.orchestrator.metrics import (
+    NEVER_SETTLED,
     REST_FROM,
+    SETTLED,
+    TOO_SHORT,
     RunningRms,
     SettlingTime,
     Summary,
     settling_time,
+    settling_verdict,
     summarise,
 )
 
@@ -45,6 +49,30 @@ def test_a_signal_that_ends_outside_the_band_never_settles():
     t = np.arange(0, 2.0, DT)
     assert settling_time(t, 1.0 - np.exp(-t), 1.0) is None  # 1 - e^-2 = 0.865
     assert settling_time(t, np.ones_like(t), 1.0) == 0.0  # settled from the start
+
+
+@pytest.mark.parametrize(("stop", "rate", "verdict"), [
+    (5.0, 0.5, NEVER_SETTLED),     # 1 - e^-t/2 enters the 2 % band at 2 ln 50 = 7.8 s: ...
+    (10.0, 0.5, SETTLED),          # ... in a run that lasts so long
+    (2.0, 1.0, TOO_SHORT),         # ends outside before REST_FROM: still on its way
+    (REST_FROM, 0.5, TOO_SHORT),   # ending at REST_FROM itself is not past it
+    (2.0, 5.0, SETTLED),           # a short run that settled (ln 50 / 5 = 0.78 s) did
+])
+def test_a_missing_settling_time_says_whether_the_run_was_long_enough(stop, rate, verdict):
+    """The verdict from the summary of 1 - exp(-rate t): settled when it has a settling
+    time; else too short to tell when the run ends by REST_FROM, never settled after."""
+    t = np.arange(0.0, stop + DT / 2, DT)
+    y = 1.0 - np.exp(-rate * t)
+    summary = summarise(RunResult(["p.theta"], t, y[:, None]), {"plant": "p"}, 1.0)
+    assert summary["settling"] == verdict
+    assert (summary["settling_time"] is None) == (verdict != SETTLED)
+    assert settling_verdict(summary["settling_time"], float(t[-1])) == verdict
+
+
+def test_no_set_point_has_no_settling_verdict():
+    t = np.arange(0.0, 1.0, DT)
+    summary = summarise(RunResult(["p.theta"], t, t[:, None]), {"plant": "p"}, None)
+    assert summary["settling_time"] is None and summary["settling"] is None
 
 
 def test_underdamped_settling_is_the_last_exit_from_the_band():
@@ -168,7 +196,8 @@ def test_a_sample_on_the_band_edge_is_inside():
 def test_summary_without_a_plant_or_without_points():
     empty_keys = {"settling_time": None, "overshoot": None, "max_abs_tip_deflection": None,
                   "max_abs_torque": None, "max_abs_estimation_error": None,
-                  "rms_torque_at_rest": None, "rms_tip_deflection_at_rest": None}
+                  "rms_torque_at_rest": None, "rms_tip_deflection_at_rest": None,
+                  "settling": None}
     t = np.arange(0, 1.0, DT)
     run = _result(t, **{"plant.theta": t, "plant.tip_deflection": t})
     assert summarise(run, {}, 1.0) == {**empty_keys, "final_time": pytest.approx(t[-1])}

@@ -124,6 +124,30 @@ def test_the_observer_behind_an_encoder_is_the_kalman_kind_unless_chosen(given, 
         assert "measurement_resolution" not in observer
 
 
+def test_bind_set_records_every_value_it_sets_and_what_set_it():
+    """The bindings list exactly the parameters bind_set added (the spec's before/after
+    difference), each with the cause the caller named; a value the user gave is neither
+    overwritten nor listed."""
+    spec = preset("fsmc", "observer", 2, PAPERS_STEP, STOP, "encoder")
+    spec.instances["observer"].parameters["rigid_pole_1"] = -321.0  # the user's choice
+    before = {n: dict(i.parameters) for n, i in spec.instances.items()}
+    causes = {"step": "--step 0.001", "sensor": "--sensor encoder", "set": "--master jacobi"}
+    made = bind_set(spec, roles_of(spec), validated_set("jacobi", PAPERS_STEP), causes)
+    added = {(n, k): v for n, i in spec.instances.items() for k, v in i.parameters.items()
+             if k not in before[n]}
+    assert {(b.instance, b.parameter): b.value for b in made} == added
+    assert spec.bindings == made
+    jacobi = validated_set("jacobi", PAPERS_STEP).parameters
+    by_set = {(b.instance, b.parameter) for b in made if b.option == "--master jacobi"}
+    assert by_set == {(role, k) for role, values in jacobi.items() for k in values} - {
+        ("observer", "rigid_pole_1")}
+    assert spec.instances["observer"].parameters["rigid_pole_1"] == -321.0
+    step = [b for b in made if b.option == "--step 0.001"]
+    assert [(b.parameter, b.value) for b in step] == [("communication_step", PAPERS_STEP)]
+    # the set binds the observer: no sensor kind (its measurement model follows the kind)
+    assert not [b for b in made if b.option == "--sensor encoder"]
+
+
 def test_without_a_sensor_the_observer_kind_is_the_fmus_default():
     spec = preset("fsmc", "observer", 2, PAPERS_STEP, STOP, "ideal")
     bind_set(spec, roles_of(spec), validated_set("gauss-seidel", PAPERS_STEP))
