@@ -11,54 +11,15 @@ written), 130 / 143 / 129 for SIGINT / SIGTERM / SIGHUP.
 from __future__ import annotations
 
 import math
-import shutil
 from pathlib import Path
 
 import click
 
 from flexlink.cli_scenario import fail, options_from, scenario_options
+from flexlink.orchestrator.job import MAX_OUTPUT, human_bytes, output_size, size_problem
 from flexlink.orchestrator.rerun_process import DEFAULT_MODE
 
 __all__ = ["cosim_run", "size_problem", "output_size", "human_bytes", "MAX_OUTPUT"]
-
-#: Bytes per value in results.csv (17 significant digits, sign, exponent, comma).
-_CSV_BYTES_PER_VALUE = 24
-#: Default bound on the results a run may write (``--max-output``).
-MAX_OUTPUT = 2e9
-
-
-def human_bytes(n: float) -> str:
-    """``1.5 GB`` and the like (powers of 1000)."""
-    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
-        if n < 1000 or unit == "PB":
-            return f"{n:.3g} {unit}"
-        n /= 1000
-    return f"{n:.3g} EB"
-
-
-def output_size(points: int, columns: int, rerun_save: bool) -> int:
-    """Bytes a run's results take, about: ``results.csv`` (and ``run.rrd``)."""
-    return points * (columns + 1) * _CSV_BYTES_PER_VALUE * (2 if rerun_save else 1)
-
-
-def size_problem(estimate: float, limit: float, folder: Path, what: str) -> str | None:
-    """Why ``estimate`` bytes of results (``what`` they are) must not be written: above
-    ``limit``, or more than ``folder``'s disk has free; ``None`` when they may."""
-    if estimate > limit:
-        return (f"{what}: the results would take about {human_bytes(estimate)}, above "
-                f"--max-output {human_bytes(limit)}; shorten --stop, lengthen --step or raise "
-                "--max-output")
-    probe = folder if folder.exists() else next(
-        (p for p in folder.parents if p.exists()), Path("."))
-    try:
-        free = shutil.disk_usage(probe).free
-    except OSError:
-        return None
-    if estimate > free:
-        return (f"the results would take about {human_bytes(estimate)} but {probe} has "
-                f"{human_bytes(free)} free")
-    return None
-
 
 @click.command("run")
 @scenario_options
@@ -88,14 +49,9 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
 
     from flexlink.orchestrator import rerun_process
     from flexlink.orchestrator.errors import ConfigError
-    from flexlink.orchestrator.job import ResultsWriteError, roles_of, run_job
+    from flexlink.orchestrator.job import ResultsWriteError, roles_of, run_in_folder
     from flexlink.orchestrator.rerun_process import parse_rerun_mode
-    from flexlink.orchestrator.run_folder import RunFolder
-    from flexlink.orchestrator.scenario import (
-        UnusableEnvironmentError,
-        build_system,
-        prepare_simulation,
-    )
+    from flexlink.orchestrator.scenario import UnusableEnvironmentError, simulation_for
 
     problems = options.experiment_problems() + options.set_point_problems()
     try:
@@ -111,34 +67,19 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
     if problems:
         fail("; ".join(problems) if len(problems) == 1 else str(ConfigError(problems)))
     try:
-        spec, found = build_system(options, warn=_warn)
-        roles = roles_of(spec)
-        try:
-            sim = prepare_simulation(spec, options.master, found)
-        except UnusableEnvironmentError as exc:
-            fail(str(exc), 1)
-        size = size_problem(output_size(len(sim.grid), len(sim.columns), mode == "save"),
-                            max_output, Path(out_dir),
-                            f"{len(sim.grid):,} communication points x {len(sim.columns)} "
-                            "signals")
-        if size:
-            raise ConfigError(size)
-        folder = RunFolder(out_dir)
-        try:
-            staging = folder.acquire()
-        except OSError as exc:
-            raise ConfigError(f"--out {str(out_dir)!r}: cannot be written "
-                              f"({exc.strerror or exc})") from None
+        sim = simulation_for(options, warn=_warn)
     except ConfigError as exc:
         fail(str(exc))
+    except UnusableEnvironmentError as exc:
+        fail(str(exc), 1)
+    roles = roles_of(sim.spec)
     try:
-        outcome = run_job(sim, staging, mode, url, stop=stop_request)
-        folder.commit()
+        outcome = run_in_folder(sim, out_dir, mode, url, stop=stop_request,
+                                max_output=max_output)
+    except ConfigError as exc:
+        fail(str(exc))
     except (ResultsWriteError, OSError) as exc:
-        folder.abandon()
         fail(f"{exc}; the previous results in {out_dir} are unchanged", 1)
-    finally:
-        folder.release()
     summary = outcome.summary
     if as_json:
         click.echo(json.dumps(summary, allow_nan=False))

@@ -14,22 +14,31 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .errors import ConfigError
 from .master import CoSimulation, RunResult
 from .metrics import Summary
 from .observers import Observer, ProgressBar
 from .pool import InstancePool
 from .results import ResultsWriter, write_csv
+from .run_folder import RunFolder
 from .stopping import StopRequest, exit_code_for
 from .system import CONTROLLERS, SystemSpec
 
-__all__ = ["JobOutcome", "ResultsWriteError", "run_job", "summarise_job", "job_summary",
-           "roles_of", "set_point_of", "write_csv", "strict_json", "describe_system",
-           "start_value"]
+__all__ = ["JobOutcome", "ResultsWriteError", "run_job", "run_in_folder", "summarise_job",
+           "job_summary", "roles_of", "set_point_of", "write_csv", "strict_json",
+           "describe_system", "start_value", "size_problem", "output_size", "human_bytes",
+           "MAX_OUTPUT"]
+
+#: Bytes per value in results.csv (17 significant digits, sign, exponent, comma).
+_CSV_BYTES_PER_VALUE = 24
+#: Default bound on the results a run may write (``--max-output``).
+MAX_OUTPUT = 2e9
 
 
 class ResultsWriteError(RuntimeError):
@@ -50,6 +59,39 @@ class JobOutcome:
         if self.result.stop_signal is not None:
             return exit_code_for(self.result.stop_signal)
         return 0 if self.result.error is None else 1
+
+
+def human_bytes(n: float) -> str:
+    """``1.5 GB`` and the like (powers of 1000)."""
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if n < 1000 or unit == "PB":
+            return f"{n:.3g} {unit}"
+        n /= 1000
+    return f"{n:.3g} EB"
+
+
+def output_size(points: int, columns: int, rerun_save: bool) -> int:
+    """Bytes a run's results take, about: ``results.csv`` (and ``run.rrd``)."""
+    return points * (columns + 1) * _CSV_BYTES_PER_VALUE * (2 if rerun_save else 1)
+
+
+def size_problem(estimate: float, limit: float, folder: Path, what: str) -> str | None:
+    """Why ``estimate`` bytes of results (``what`` they are) must not be written: above
+    ``limit``, or more than ``folder``'s disk has free; ``None`` when they may."""
+    if estimate > limit:
+        return (f"{what}: the results would take about {human_bytes(estimate)}, above "
+                f"--max-output {human_bytes(limit)}; shorten --stop, lengthen --step or raise "
+                "--max-output")
+    probe = folder if folder.exists() else next(
+        (p for p in folder.parents if p.exists()), Path("."))
+    try:
+        free = shutil.disk_usage(probe).free
+    except OSError:
+        return None
+    if estimate > free:
+        return (f"the results would take about {human_bytes(estimate)} but {probe} has "
+                f"{human_bytes(free)} free")
+    return None
 
 
 def roles_of(spec: SystemSpec) -> dict[str, str]:
@@ -196,15 +238,74 @@ def run_job(
     return JobOutcome(result, summary, out_dir)
 
 
+def run_in_folder(sim: CoSimulation, out_dir: Path, rerun_mode: str = "off",
+                  rerun_url: str | None = None, *, stop: StopRequest | None = None,
+                  max_output: float = MAX_OUTPUT, progress_stream=None) -> JobOutcome:
+    """Run ``sim`` into the run folder ``out_dir``, written as a unit
+    (:class:`~flexlink.orchestrator.run_folder.RunFolder`): what ``flexlink cosim run``
+    does once its options are checked.
+
+    Parameters
+    ----------
+    sim : CoSimulation
+    out_dir : Path
+        The run folder (``--out``): it holds the previous run until this one ends.
+    rerun_mode, rerun_url
+        Where the signals stream (see :func:`run_job`).
+    stop : StopRequest, optional
+        Checked at every communication point.
+    max_output : float
+        Refuse a run whose results would exceed this many bytes.
+    progress_stream : text stream, optional
+        Where the progress bar is drawn (on a terminal only; default stderr).
+
+    Returns
+    -------
+    JobOutcome
+        With ``out_dir`` the run folder.
+
+    Raises
+    ------
+    ConfigError
+        The results would exceed ``max_output`` or the disk's free space, ``out_dir``
+        cannot be written or another run holds it; nothing was run.
+    ResultsWriteError, OSError
+        The results could not be written; ``out_dir`` holds the previous run.
+    """
+    out_dir = Path(out_dir)
+    size = size_problem(output_size(len(sim.grid), len(sim.columns), rerun_mode == "save"),
+                        max_output, out_dir,
+                        f"{len(sim.grid):,} communication points x {len(sim.columns)} signals")
+    if size:
+        raise ConfigError(size)
+    folder = RunFolder(out_dir)
+    try:
+        staging = folder.acquire()
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out_dir)!r}: cannot be written "
+                          f"({exc.strerror or exc})") from None
+    try:
+        outcome = run_job(sim, staging, rerun_mode, rerun_url, progress_stream, stop)
+        folder.commit()
+    except (ResultsWriteError, OSError):
+        folder.abandon()
+        raise
+    finally:
+        folder.release()
+    outcome.out_dir = out_dir
+    return outcome
+
+
 def summarise_job(sim: CoSimulation, stop: StopRequest | None = None,
-                  pool: InstancePool | None = None) -> JobOutcome:
+                  pool: InstancePool | None = None, record: bool = False) -> JobOutcome:
     """Run ``sim`` for its summary only: what :func:`run_job` puts in
-    ``summary.json``, without writing anything (``out_dir`` is ``None``)."""
+    ``summary.json``, without writing anything (``out_dir`` is ``None``); with
+    ``record`` the signals are kept in memory (``outcome.result.values``)."""
     wall_start = time.perf_counter()
     roles = roles_of(sim.spec)
     theta_d = set_point_of(sim.spec, sim, roles)
     summary_observer = Summary(roles, theta_d)
-    result = sim.run([summary_observer], record=False, stop=stop, pool=pool)
+    result = sim.run([summary_observer], record=record, stop=stop, pool=pool)
     summary = job_summary(sim, summary_observer, result, theta_d, wall_start, stop)
     return JobOutcome(result, summary, None)
 

@@ -37,6 +37,7 @@ __all__ = [
     "UnusableEnvironmentError",
     "build_system",
     "prepare_simulation",
+    "simulation_for",
     "parameter_validators",
     "fmu_paths",
 ]
@@ -133,8 +134,10 @@ class ScenarioOptions:
         problems = []
         if self.from_file and (self.controller or self.states or self.plant_modes
                                or self.sensor):
-            problems.append("--config describes the whole system: do not combine it with "
-                            "--controller, --states, --plant-modes or --sensor")
+            choices = ", ".join(self.option(n) for n in ("controller", "states",
+                                                         "plant_modes"))
+            problems.append(f"{self.option('config')} describes the whole system: do not "
+                            f"combine it with {choices} or {self.option('sensor')}")
         for text in self.params:
             try:
                 parse_parameter_override(text)
@@ -245,6 +248,40 @@ def _binding_causes(options: ScenarioOptions, spec: SystemSpec) -> dict[str, str
     sensor = (options.option("sensor", options.sensor) if options.sensor is not None
               else "the system's sensor instance")
     return {"step": step, "sensor": sensor, "set": options.option("master", options.master)}
+
+
+def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None = None,
+                   paths: dict[str, Path] | None = None):
+    """The checked, runnable simulation the options describe: what ``flexlink cosim
+    run``, :func:`flexlink.simulate` (and each sweep point) run.
+
+    :meth:`ScenarioOptions.problems`, then :func:`build_system`, then
+    :func:`prepare_simulation`; every problem of each stage at once.
+
+    Parameters
+    ----------
+    options : ScenarioOptions
+    warn : callable, optional
+        Gets one sentence per warning (see :func:`build_system`).
+    paths : dict, optional
+        A cache of built FMU paths (see :func:`prepare_simulation`).
+
+    Returns
+    -------
+    CoSimulation
+
+    Raises
+    ------
+    ConfigError
+        Every problem of the options, of the system and of its parameters.
+    UnusableEnvironmentError
+        If the FMUs cannot be built or opened.
+    """
+    problems = options.problems()
+    if problems:
+        raise ConfigError(problems)
+    spec, found = build_system(options, warn=warn)
+    return prepare_simulation(spec, options.master, found, paths)
 
 
 def parameter_validators(keys) -> dict:
