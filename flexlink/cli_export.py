@@ -61,7 +61,6 @@ def export(directory: Path | None, master: str, controller: str, states: str, pl
     set, and a DIRECTORY that holds files it did not write, unless --force.
     """
     from flexlink.export import host_environment
-    from flexlink.orchestrator.timegrid import experiment_problems
 
     if host_env:
         try:
@@ -73,22 +72,22 @@ def export(directory: Path | None, master: str, controller: str, states: str, pl
         return
     if directory is None:
         raise click.UsageError("missing argument DIRECTORY (or use --host-env)")
-    problems = experiment_problems(step, stop, step_name="--step", stop_name="--stop")
-    if problems:
-        _fail("; ".join(problems))
     from flexlink.export.bundle import (
         ExportRefusedError,
         OverwriteWarning,
         UnvalidatedExportWarning,
-        write_export,
+        export_preset,
     )
-    from flexlink.orchestrator.system import preset
+    from flexlink.orchestrator.errors import ConfigError
 
-    spec = preset(controller, states, int(plant_modes), step, stop, sensor)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            written = write_export(directory, spec, master=master, force=force)
+            written = export_preset(directory, master=master, controller=controller,
+                                    states=states, plant_modes=int(plant_modes), sensor=sensor,
+                                    step=step, stop=stop, force=force)
+        except ConfigError as exc:
+            _fail("; ".join(exc.problems))
         except ExportRefusedError as exc:
             _fail("\n  ".join(["refused, nothing written:", *exc.problems]))
     for w in caught:

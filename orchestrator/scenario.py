@@ -213,9 +213,10 @@ def build_system(options: ScenarioOptions,
             found.append(f"{options.option('theta_d')}: the system has no controller instance")
         for name in controllers:
             apply_parameter(spec, name, "theta_d", options.theta_d)
+    given_as = "params" if options.spelling == "python" else "--param"
     for inst, name, value in options.overrides()[:len(options.params)]:
         try:
-            apply_parameter(spec, inst, name, value)
+            apply_parameter(spec, inst, name, value, given_as)
         except ConfigError as exc:
             found.extend(exc.problems)
     for inst, name, value in options.extra:

@@ -437,11 +437,13 @@ def parse_parameter_override(text: str) -> tuple[str, str, Any]:
     return inst, name, value
 
 
-def apply_parameter(spec: SystemSpec, instance: str, name: str, value: Any) -> None:
-    """Set a parameter's start value on an instance of ``spec``."""
+def apply_parameter(spec: SystemSpec, instance: str, name: str, value: Any,
+                    given_as: str = "--param") -> None:
+    """Set a parameter's start value on an instance of ``spec`` (``given_as``: how the
+    message names the option that gave it)."""
     if instance not in spec.instances:
         hint = (" (the sensor is ideal: --sensor encoder places one)"
                 if instance == SENSOR_INSTANCE else "")
-        raise ConfigError(f"--param {instance}.{name}: unknown instance {instance!r}; "
+        raise ConfigError(f"{given_as} {instance}.{name}: unknown instance {instance!r}; "
                           f"known: {', '.join(sorted(spec.instances))}{hint}")
     spec.instances[instance].parameters[name] = value

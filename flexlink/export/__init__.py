@@ -19,7 +19,15 @@ per concept:
     :func:`write_export`;
 :mod:`.readme`
     the bundle's README: which master it is for, how to run it.
+
+The package itself is callable: ``flexlink.export(out, master="jacobi", ...)`` is
+:func:`flexlink.api.export`. (``flexlink.export`` names this package as soon as any
+of its modules is imported, so a function of that name in :mod:`flexlink` would be
+replaced by it; the package calls the function instead.)
 """
+
+import sys as _sys
+import types as _types
 
 from .bundle import (
     MANIFEST,
@@ -63,3 +71,15 @@ __all__ = [
     "OverwriteWarning",
     "UnvalidatedExportWarning",
 ]
+
+
+class _CallablePackage(_types.ModuleType):
+    """This package, callable as :func:`flexlink.api.export`."""
+
+    def __call__(self, *args, **kwargs):
+        from flexlink.api import export
+
+        return export(*args, **kwargs)
+
+
+_sys.modules[__name__].__class__ = _CallablePackage

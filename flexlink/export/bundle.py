@@ -28,7 +28,7 @@ from .references import write_reference_run
 from .ssp import write_ssp
 
 __all__ = ["MANIFEST", "ExportRefusedError", "OverwriteWarning", "UnvalidatedExportWarning",
-           "write_export", "foreign_files"]
+           "write_export", "export_preset", "foreign_files"]
 
 #: The exporter's record of what it wrote: ``<sha256>  <file name>`` per line.
 MANIFEST = "flexlink-export.sha256"
@@ -112,6 +112,43 @@ def _parameter_set(master: str, step: float, force: bool, problems: list[str]):
                 text + ": written anyway (--force); the loop may not settle on that master"),
                 stacklevel=3)
     return chosen
+
+
+def export_preset(directory: Path, *, master: str, controller: str, states: str,
+                  plant_modes: int, sensor: str, step: float, stop: float, force: bool = False,
+                  names: Mapping[str, str] | None = None) -> dict[str, Path]:
+    """The bundle of one of the paper's closed loops (``flexlink export`` and
+    :func:`flexlink.export`): the preset, then :func:`write_export`.
+
+    Parameters
+    ----------
+    directory : Path
+    master, controller, states, plant_modes, sensor, step, stop
+        The loop and the master it is for (see
+        :func:`~flexlink.orchestrator.system.preset`).
+    force : bool
+        See :func:`write_export`.
+    names : mapping, optional
+        How messages name ``step`` and ``stop`` (default ``--step``, ``--stop``).
+
+    Raises
+    ------
+    ConfigError
+        A step or stop time that is not allowed, a preset choice that is not.
+    ExportRefusedError
+        See :func:`write_export`.
+    """
+    from flexlink.orchestrator.errors import ConfigError
+    from flexlink.orchestrator.system import preset
+    from flexlink.orchestrator.timegrid import experiment_problems
+
+    names = {"step": "--step", "stop": "--stop", **(names or {})}
+    problems = experiment_problems(step, stop, step_name=names["step"],
+                                   stop_name=names["stop"])
+    if problems:
+        raise ConfigError(problems)
+    return write_export(directory, preset(controller, states, int(plant_modes), step, stop,
+                                          sensor), master=master, force=force)
 
 
 def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None = None, *,
