@@ -21,9 +21,11 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import tempfile
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -406,6 +408,30 @@ def export(out: str | os.PathLike, *, master: str = "jacobi",
                          names={"step": "step", "stop": "stop"})
 
 
+@contextmanager
+def _main_script_not_rerun() -> Iterator[None]:
+    """While the sweep's worker processes start and run: the caller's script is not
+    run again in each of them.
+
+    multiprocessing's spawn (how Dask starts local workers) runs the main script of a
+    ``python script.py`` again in every new process, so a script without an ``if
+    __name__ == "__main__"`` guard (a notebook saved as a script) would run its
+    cells again, and start a cluster of its own, in every worker. The workers run
+    only flexlink's functions: they need nothing from the script, and spawn leaves
+    out a main module without ``__file__`` (as a notebook's is).
+    """
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if path is None or getattr(main, "__spec__", None) is not None:
+        yield  # a notebook, python -c, python -m: spawn does not run a script
+        return
+    del main.__file__
+    try:
+        yield
+    finally:
+        main.__file__ = path
+
+
 def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
           workers: int | None = None, scheduler: str | None = None,
           out: str | os.PathLike | None = None, keep_runs: bool = False,
@@ -454,8 +480,6 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
         (a ``ValueError``) Every problem of the axes, the options and every point's
         system, before anything runs.
     """
-    import sys
-
     import pandas as pd
 
     from flexlink.orchestrator.sweep import SweepSpec, plan_sweep, run_sweep
@@ -491,8 +515,9 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
     plan = plan_sweep(spec)
     for warning in plan.warnings:
         _warn(warning)
-    result = run_sweep(plan, out=Path(out) if out is not None else None, workers=workers,
-                       scheduler=scheduler, keep_runs=keep_runs, progress=sys.stderr)
+    with _main_script_not_rerun():
+        result = run_sweep(plan, out=Path(out) if out is not None else None, workers=workers,
+                           scheduler=scheduler, keep_runs=keep_runs, progress=sys.stderr)
     columns = ["point", *spec.names, *METRIC_COLUMNS, "status", "error", "wall_time",
                "worker"]
     frame = pd.DataFrame([row.as_dict() for row in result.rows], columns=columns)
