@@ -63,7 +63,7 @@ print(f"torque RMS at rest: {(at_rest ** 2).mean() ** 0.5:.3f} N m "
 
 # %%
 figure = result.plot()
-figure
+figure  # noqa: B018 - a notebook shows the value a cell ends with
 
 # %% [markdown]
 # ## Another loop, and a run that is too short to tell

@@ -2,10 +2,10 @@
 
 :func:`plan_sweep` turns a :class:`~flexlink.orchestrator.sweep.spec.SweepSpec`
 into one :class:`PointTask` per point: the point's scenario options go through
-the same steps as ``flexlink cosim run``'s (:func:`~flexlink.orchestrator.scenario.build_system`,
-then :func:`~flexlink.orchestrator.scenario.prepare_simulation`, which checks
-every parameter against the FMUs' model descriptions), so a point runs exactly
-the system ``cosim run`` would run with the same options. Every problem of every
+the same steps as ``flexlink cosim run``'s
+(:func:`~flexlink.orchestrator.scenario.simulation_for`: the system built, then
+checked with every parameter against the FMUs' model descriptions), so a point
+runs exactly the system ``cosim run`` would run with the same options. Every problem of every
 point is collected; a problem shared by several points is reported once, with
 the points it concerns.
 """
@@ -19,7 +19,7 @@ from typing import Any
 
 from ..archive import open_fmu
 from ..errors import ConfigError
-from ..scenario import build_system, prepare_simulation
+from ..scenario import simulation_for
 from ..system import SystemSpec
 from .spec import SweepSpec
 
@@ -119,12 +119,12 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
                 note(problem, index)
             continue
         try:
-            system, found = build_system(options, warn=warn)
-            sim = prepare_simulation(system, options.master, found, paths)
+            sim = simulation_for(options, warn=warn, paths=paths)
         except ConfigError as exc:
             for problem in exc.problems:
                 note(problem, index)
             continue
+        system = sim.spec
         keys = sorted({i.fmu for i in system.instances.values()})
         tasks.append(PointTask(index, dict(values), system, options.master,
                                {k: sim.archives[k].digest for k in keys},
