@@ -246,8 +246,13 @@ def _binding_causes(options: ScenarioOptions, spec: SystemSpec) -> dict[str, str
     else:
         step = (f"experiment.step = {spec.step!r}" if options.from_file
                 else f"the default step {spec.step!r} s")
-    sensor = (options.option("sensor", options.sensor) if options.sensor is not None
-              else "the system's sensor instance")
+    from .job import roles_of
+
+    if options.sensor is not None:
+        sensor = options.option("sensor", options.sensor)
+    else:
+        name = roles_of(spec).get("sensor")
+        sensor = f"the {spec.instances[name].fmu} instance {name!r}" if name else "the sensor"
     return {"step": step, "sensor": sensor, "set": options.option("master", options.master)}
 
 
