@@ -88,6 +88,12 @@ class SimulationResult:
     columns: list[str]
     values: np.ndarray = field(repr=False)
 
+    def __repr__(self) -> str:
+        s = self.summary
+        return (f"SimulationResult(status={self.status!r}, controller={s.get('controller')!r}, "
+                f"states={s.get('states')!r}, settling_time={s.get('settling_time')!r}, "
+                f"points={len(self.time)}, folder={self.folder!r})")
+
     @property
     def status(self) -> str:
         """``complete``, ``failed`` (an FMU failed: see ``summary["error"]``),

@@ -62,6 +62,9 @@ def test_the_default_simulation_has_the_summary_of_cosim_run_json(cache, tmp_pat
     assert result.summary["settling_time"] == pytest.approx(2.7, abs=0.1)  # the paper's
     assert result.folder is None and list(where.iterdir()) == []
     assert len(result.to_pandas()) == 5001
+    assert repr(result) == (f"SimulationResult(status='complete', controller='fsmc', "
+                            f"states='observer', settling_time={printed['settling_time']!r}, "
+                            "points=5001, folder=None)")
 
 
 def test_to_pandas_has_a_row_per_step_and_the_values_of_results_csv(cache, tmp_path):
