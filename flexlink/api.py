@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from flexlink.orchestrator.errors import ConfigError, shown
-from flexlink.orchestrator.job import MAX_OUTPUT
+from flexlink.orchestrator.sizes import MAX_OUTPUT
 from flexlink.orchestrator.system import (
     CONTROLLERS,
     DEFAULT_SCENARIO,

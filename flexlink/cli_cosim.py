@@ -16,8 +16,8 @@ from pathlib import Path
 import click
 
 from flexlink.cli_scenario import fail, options_from, scenario_options
-from flexlink.orchestrator.job import MAX_OUTPUT, human_bytes, output_size, size_problem
 from flexlink.orchestrator.rerun_process import DEFAULT_MODE
+from flexlink.orchestrator.sizes import MAX_OUTPUT, human_bytes, output_size, size_problem
 
 __all__ = ["cosim_run", "what_ran", "settling_text", "size_problem", "output_size",
            "human_bytes", "MAX_OUTPUT"]

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from .observers import Observer, ProgressBar
 from .pool import InstancePool
 from .results import ResultsWriter, write_csv
 from .run_folder import RunFolder
+from .sizes import MAX_OUTPUT, human_bytes, output_size, size_problem
 from .stopping import StopRequest, exit_code_for
 from .system import CONTROLLERS, SystemSpec
 
@@ -34,11 +34,6 @@ __all__ = ["JobOutcome", "ResultsWriteError", "run_job", "run_in_folder", "summa
            "job_summary", "roles_of", "set_point_of", "write_csv", "strict_json",
            "describe_system", "start_value", "size_problem", "output_size", "human_bytes",
            "MAX_OUTPUT"]
-
-#: Bytes per value in results.csv (17 significant digits, sign, exponent, comma).
-_CSV_BYTES_PER_VALUE = 24
-#: Default bound on the results a run may write (``--max-output``).
-MAX_OUTPUT = 2e9
 
 
 class ResultsWriteError(RuntimeError):
@@ -59,39 +54,6 @@ class JobOutcome:
         if self.result.stop_signal is not None:
             return exit_code_for(self.result.stop_signal)
         return 0 if self.result.error is None else 1
-
-
-def human_bytes(n: float) -> str:
-    """``1.5 GB`` and the like (powers of 1000)."""
-    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
-        if n < 1000 or unit == "PB":
-            return f"{n:.3g} {unit}"
-        n /= 1000
-    return f"{n:.3g} EB"
-
-
-def output_size(points: int, columns: int, rerun_save: bool) -> int:
-    """Bytes a run's results take, about: ``results.csv`` (and ``run.rrd``)."""
-    return points * (columns + 1) * _CSV_BYTES_PER_VALUE * (2 if rerun_save else 1)
-
-
-def size_problem(estimate: float, limit: float, folder: Path, what: str) -> str | None:
-    """Why ``estimate`` bytes of results (``what`` they are) must not be written: above
-    ``limit``, or more than ``folder``'s disk has free; ``None`` when they may."""
-    if estimate > limit:
-        return (f"{what}: the results would take about {human_bytes(estimate)}, above "
-                f"--max-output {human_bytes(limit)}; shorten --stop, lengthen --step or raise "
-                "--max-output")
-    probe = folder if folder.exists() else next(
-        (p for p in folder.parents if p.exists()), Path("."))
-    try:
-        free = shutil.disk_usage(probe).free
-    except OSError:
-        return None
-    if estimate > free:
-        return (f"the results would take about {human_bytes(estimate)} but {probe} has "
-                f"{human_bytes(free)} free")
-    return None
 
 
 def roles_of(spec: SystemSpec) -> dict[str, str]:
