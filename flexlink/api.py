@@ -47,6 +47,7 @@ if TYPE_CHECKING:
     import pandas
     from matplotlib.figure import Figure
 
+    from flexlink.orchestrator.job import JobOutcome
     from flexlink.orchestrator.scenario import ScenarioOptions
 
 __all__ = ["simulate", "export", "sweep", "SimulationResult", "ConfigError"]
@@ -349,7 +350,7 @@ def simulate(*, controller: str | None = None, states: str | None = None,
                         sim.spec, keep=True)
 
 
-def _from_folder(outcome, spec: SystemSpec, keep: bool) -> SimulationResult:
+def _from_folder(outcome: JobOutcome, spec: SystemSpec, keep: bool) -> SimulationResult:
     """The result of a run written into its folder: the signals read back from
     ``results.csv`` (every value written with 17 significant digits: the same floats)."""
     from flexlink.paper.run_data import RunDataError, load_run

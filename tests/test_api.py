@@ -45,6 +45,17 @@ def test_import_is_cheap_and_offers_the_api():
     assert proc.stdout.split() == ["[]", "True", "True", "True"]
 
 
+def test_export_stays_callable_once_its_package_is_imported():
+    """flexlink.export is the package flexlink.export (importing any of its modules
+    binds that name), callable as the API's export."""
+    code = ("import flexlink.export.bundle, flexlink, inspect; from flexlink.api import export; "
+            "print(callable(flexlink.export), flexlink.export.write_export.__name__, "
+            "inspect.signature(export).parameters['master'].default)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert proc.stdout.split() == ["True", "write_export", "'jacobi'"]
+
+
 def test_the_default_simulation_has_the_summary_of_cosim_run_json(cache, tmp_path,
                                                                   monkeypatch):
     """simulate() with no argument runs the job `cosim run` runs by default: every field of
