@@ -53,7 +53,7 @@ def test_export_stays_callable_once_its_package_is_imported():
             "inspect.signature(export).parameters['master'].default)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True)
-    assert proc.stdout.split() == ["True", "write_export", "'jacobi'"]
+    assert proc.stdout.split() == ["True", "write_export", "jacobi"]
 
 
 def test_the_default_simulation_has_the_summary_of_cosim_run_json(cache, tmp_path,
