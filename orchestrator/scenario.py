@@ -37,6 +37,7 @@ __all__ = [
     "UnusableEnvironmentError",
     "build_system",
     "prepare_simulation",
+    "simulation_for",
     "parameter_validators",
     "fmu_paths",
 ]
@@ -75,6 +76,9 @@ class ScenarioOptions:
     extra : tuple of (str, str, object)
         ``(instance, parameter, value)`` set after ``params``: a sweep point's values
         of its ``--grid`` axes (messages name them so).
+    spelling : {"cli", "python"}
+        How messages name the options: ``--step 0.01`` (the command line) or
+        ``step=0.01`` (the keyword arguments of :func:`flexlink.simulate`).
     """
 
     controller: str | None = None
@@ -89,6 +93,15 @@ class ScenarioOptions:
     config: Path | None = None
     system: Mapping[str, Any] | None = field(default=None, compare=False, repr=False)
     extra: tuple[tuple[str, str, Any], ...] = ()
+    spelling: str = field(default="cli", compare=False)
+
+    def option(self, name: str, value: Any = None) -> str:
+        """How a message names option ``name`` (given ``value``): ``--theta-d 0.5`` on the
+        command line, ``theta_d=0.5`` from Python."""
+        if self.spelling == "python":
+            return name if value is None else f"{name}={value!r}"
+        flag = "--" + name.replace("_", "-")
+        return flag if value is None else f"{flag} {value}"
 
     def with_values(self, **changes) -> ScenarioOptions:
         """A copy with some options replaced."""
@@ -106,8 +119,8 @@ class ScenarioOptions:
         return experiment_problems(
             self.step if self.step is not None else DEFAULT_SCENARIO.step,
             self.stop if self.stop is not None else DEFAULT_SCENARIO.stop,
-            step_name="--step" if self.step is not None else "step",
-            stop_name="--stop" if self.stop is not None else "stop")
+            step_name=self.option("step") if self.step is not None else "step",
+            stop_name=self.option("stop") if self.stop is not None else "stop")
 
     def set_point_problems(self) -> list[str]:
         theta_d = self.theta_d
@@ -116,8 +129,9 @@ class ScenarioOptions:
         from ..fmus.controllers.sliding import THETA_D_MAX  # the controllers' own bound
 
         if not (math.isfinite(theta_d) and theta_d != 0.0 and abs(theta_d) <= THETA_D_MAX):
-            return [f"--theta-d {theta_d!r}: must be non-zero (the FSMC normalises the "
-                    f"error by theta_d) and within +-{THETA_D_MAX:.6g} rad (ten turns)"]
+            return [f"{self.option('theta_d', theta_d)}: must be non-zero (the FSMC "
+                    f"normalises the error by theta_d) and within +-{THETA_D_MAX:.6g} rad "
+                    "(ten turns)"]
         return []
 
     def structure_problems(self) -> list[str]:
@@ -125,8 +139,10 @@ class ScenarioOptions:
         problems = []
         if self.from_file and (self.controller or self.states or self.plant_modes
                                or self.sensor):
-            problems.append("--config describes the whole system: do not combine it with "
-                            "--controller, --states, --plant-modes or --sensor")
+            choices = ", ".join(self.option(n) for n in ("controller", "states",
+                                                         "plant_modes"))
+            problems.append(f"{self.option('config')} describes the whole system: do not "
+                            f"combine it with {choices} or {self.option('sensor')}")
         for text in self.params:
             try:
                 parse_parameter_override(text)
@@ -199,12 +215,13 @@ def build_system(options: ScenarioOptions,
     if options.theta_d is not None:
         controllers = [n for n, i in spec.instances.items() if i.fmu in CONTROLLERS]
         if not controllers:
-            found.append("--theta-d: the system has no controller instance")
+            found.append(f"{options.option('theta_d')}: the system has no controller instance")
         for name in controllers:
             apply_parameter(spec, name, "theta_d", options.theta_d)
+    given_as = "params" if options.spelling == "python" else "--param"
     for inst, name, value in options.overrides()[:len(options.params)]:
         try:
-            apply_parameter(spec, inst, name, value)
+            apply_parameter(spec, inst, name, value, given_as)
         except ConfigError as exc:
             found.extend(exc.problems)
     for inst, name, value in options.extra:
@@ -220,10 +237,62 @@ def build_system(options: ScenarioOptions,
              f"{spec.step:g} s (validated steps: {validated_steps_text(master)}); running "
              "the FMUs' defaults")
     try:
-        bind_set(spec, roles_of(spec), parameter_set)
+        bind_set(spec, roles_of(spec), parameter_set, _binding_causes(options, spec))
     except ConfigError as exc:
         found.extend(exc.problems)
     return spec, found
+
+
+def _binding_causes(options: ScenarioOptions, spec: SystemSpec) -> dict[str, str]:
+    """What set each kind of implicit binding, as the user gave it (for
+    :func:`~flexlink.orchestrator.parameter_sets.bind_set`)."""
+    if options.step is not None:
+        step = options.option("step", options.step)
+    else:
+        step = (f"experiment.step = {spec.step!r}" if options.from_file
+                else f"the default step {spec.step!r} s")
+    from .job import roles_of
+
+    if options.sensor is not None:
+        sensor = options.option("sensor", options.sensor)
+    else:
+        name = roles_of(spec).get("sensor")
+        sensor = f"the {spec.instances[name].fmu} instance {name!r}" if name else "the sensor"
+    return {"step": step, "sensor": sensor, "set": options.option("master", options.master)}
+
+
+def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None = None,
+                   paths: dict[str, Path] | None = None):
+    """The checked, runnable simulation the options describe: what ``flexlink cosim
+    run``, :func:`flexlink.simulate` (and each sweep point) run.
+
+    :meth:`ScenarioOptions.problems`, then :func:`build_system`, then
+    :func:`prepare_simulation`; every problem of each stage at once.
+
+    Parameters
+    ----------
+    options : ScenarioOptions
+    warn : callable, optional
+        Gets one sentence per warning (see :func:`build_system`).
+    paths : dict, optional
+        A cache of built FMU paths (see :func:`prepare_simulation`).
+
+    Returns
+    -------
+    CoSimulation
+
+    Raises
+    ------
+    ConfigError
+        Every problem of the options, of the system and of its parameters.
+    UnusableEnvironmentError
+        If the FMUs cannot be built or opened.
+    """
+    problems = options.problems()
+    if problems:
+        raise ConfigError(problems)
+    spec, found = build_system(options, warn=warn)
+    return prepare_simulation(spec, options.master, found, paths)
 
 
 def parameter_validators(keys) -> dict:

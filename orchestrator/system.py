@@ -39,6 +39,7 @@ __all__ = [
     "Connection",
     "InstanceSpec",
     "SystemSpec",
+    "Binding",
     "parse_system",
     "load_system",
     "read_toml",
@@ -143,14 +144,50 @@ class InstanceSpec:
     parameters: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Binding:
+    """A parameter value an option set without the user naming the parameter.
+
+    ``--sensor encoder`` switches the observer to the Kalman kind, ``--master jacobi``
+    binds its validated parameter set, the step sets the observer's
+    ``communication_step``: the summary lists each, and a value the FMU refuses is
+    reported as the option's problem (:attr:`option`), not as a parameter the user
+    never wrote.
+
+    Attributes
+    ----------
+    instance, parameter : str
+        Where the value went.
+    value : object
+        The value.
+    option : str
+        What set it, as the user gave it (``--sensor encoder``, ``--step 0.01``).
+    """
+
+    instance: str
+    parameter: str
+    value: Any
+    option: str
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{"parameter": "observer.kind", "value": "kalman", "bound_by": ...}``."""
+        return {"parameter": f"{self.instance}.{self.parameter}", "value": self.value,
+                "bound_by": self.option}
+
+
 @dataclass
 class SystemSpec:
-    """A whole co-simulation: instances, connections and the experiment."""
+    """A whole co-simulation: instances, connections and the experiment.
+
+    ``bindings`` records the parameters an option set implicitly (see
+    :class:`Binding`); it is not part of the system's file layout.
+    """
 
     instances: dict[str, InstanceSpec]
     connections: list[Connection]
     step: float
     stop: float
+    bindings: list[Binding] = field(default_factory=list, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
         """The mapping :func:`parse_system` reads (the file layout)."""
@@ -431,11 +468,13 @@ def parse_parameter_override(text: str) -> tuple[str, str, Any]:
     return inst, name, value
 
 
-def apply_parameter(spec: SystemSpec, instance: str, name: str, value: Any) -> None:
-    """Set a parameter's start value on an instance of ``spec``."""
+def apply_parameter(spec: SystemSpec, instance: str, name: str, value: Any,
+                    given_as: str = "--param") -> None:
+    """Set a parameter's start value on an instance of ``spec`` (``given_as``: how the
+    message names the option that gave it)."""
     if instance not in spec.instances:
         hint = (" (the sensor is ideal: --sensor encoder places one)"
                 if instance == SENSOR_INSTANCE else "")
-        raise ConfigError(f"--param {instance}.{name}: unknown instance {instance!r}; "
+        raise ConfigError(f"{given_as} {instance}.{name}: unknown instance {instance!r}; "
                           f"known: {', '.join(sorted(spec.instances))}{hint}")
     spec.instances[instance].parameters[name] = value
