@@ -63,7 +63,7 @@ def test_problems_name_the_options_in_the_callers_spelling(spelling, step, theta
     options = ScenarioOptions(step=-1.0, theta_d=0.0, spelling=spelling)
     problems = options.problems()
     assert problems[0].startswith(f"{step}: must be")
-    assert problems[1].startswith(f"{theta_d}: must be finite and non-zero")
+    assert problems[1].startswith(f"{theta_d}: must be non-zero")
     with pytest.raises(ConfigError) as caught:
         _, found = build_system(ScenarioOptions(params=("arm.mass=1",), spelling=spelling))
         raise ConfigError(found)
