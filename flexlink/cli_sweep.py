@@ -24,9 +24,11 @@ __all__ = ["sweep"]
 
 #: Rows printed as a table at the end (more: only the totals).
 _TABLE_ROWS = 60
+#: From this many points on, checking them is announced (it takes about 0.5 ms a point).
+_ANNOUNCED_POINTS = 1000
 
 
-def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
+def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed, max_points: int):
     """The sweep spec from ``--config`` (its ``[sweep]`` table and system) and the
     command line (which wins), and every problem found reading them."""
     from flexlink.orchestrator.errors import ConfigError
@@ -42,7 +44,8 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
         table = data.pop("sweep", {})
         system = data if data else None
         base, axes, file_samples, file_seed, found = sweep_from_table(
-            table, system=system, config=config if system is not None else None)
+            table, system=system, config=config if system is not None else None,
+            max_points=max_points)
         problems += found
         given = {name: value for name, value in scenario.items()
                  if name not in ("params", "config", "master") and value is not None}
@@ -53,7 +56,7 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
         base = base.with_values(params=base.params + tuple(scenario["params"]), **given)
     for text in grid:
         try:
-            axis = parse_axis(text)
+            axis = parse_axis(text, max_points)
         except ConfigError as exc:
             problems.extend(exc.problems)
             continue
@@ -75,6 +78,9 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
 @click.option("--samples", type=int, default=None,
               help="Draw this many random points inside the axes' ranges instead of the grid.")
 @click.option("--seed", type=int, default=None, help="Seed of --samples (default 0).")
+@click.option("--max-points", type=int, default=None, metavar="N",
+              help="Allow a sweep of more than 100,000 points (each is checked before "
+                   "anything runs).")
 @click.option("--workers", type=int, default=None,
               help="Worker processes of the local cluster (default: the number of cores).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
@@ -93,32 +99,33 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
 @click.option("--dry-run", is_flag=True,
               help="Check the whole sweep and list its points; run nothing.")
 @click.pass_context
-def sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_runs, max_output,
-          as_json, dry_run, **scenario) -> None:
+def sweep(ctx, **options) -> None:
     """Run a set of co-simulations (the product of --grid axes, or --samples random
     points) on Dask and write one row per point into OUT/sweep.csv."""
     from flexlink.orchestrator.stopping import exit_command, for_command
 
+    scenario = {name: options.pop(name) for name in SCENARIO_PARAMETERS}
     stop_request, scope = for_command()
     with scope:
-        exit_command(_sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume,
-                            keep_runs, max_output, as_json, dry_run, scenario, stop_request))
+        exit_command(_sweep(ctx, scenario=scenario, stop_request=stop_request, **options))
 
 
-def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_runs,
-           max_output, as_json, dry_run, scenario, stop_request) -> int:
+def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, out_dir, resume,
+           keep_runs, max_output, as_json, dry_run, scenario, stop_request) -> int:
 
     from flexlink.cli_cosim import MAX_OUTPUT, output_size, size_problem
     from flexlink.orchestrator.errors import ConfigError
     from flexlink.orchestrator.run_folder import RunFolder
     from flexlink.orchestrator.scenario import UnusableEnvironmentError
     from flexlink.orchestrator.stopping import exit_code_for
-    from flexlink.orchestrator.sweep import plan_sweep, run_sweep
+    from flexlink.orchestrator.sweep import MAX_POINTS, SweepStopped, plan_sweep, run_sweep
 
-    assert set(scenario) == set(SCENARIO_PARAMETERS)
     problems: list[str] = []
+    if max_points is not None and max_points < 1:
+        problems.append(f"--max-points {max_points}: must be at least 1")
+    bound = MAX_POINTS if max_points is None or max_points < 1 else max_points
     try:
-        spec, found = _spec_from(ctx, scenario, grid, samples, seed)
+        spec, found = _spec_from(ctx, scenario, grid, samples, seed, bound)
     except ConfigError as exc:
         fail(str(exc))
     problems += found
@@ -134,7 +141,8 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
     limit = MAX_OUTPUT if max_output is None else max_output
     if not (math.isfinite(limit) and limit > 0):
         problems.append(f"--max-output {max_output!r}: must be a positive number of bytes")
-    problems = spec.problems(require_axes=not found) + spec.base.problems() + problems
+    problems = (spec.problems(require_axes=not found, max_points=bound) + spec.base.problems()
+                + problems)
     if not dry_run:
         try:
             RunFolder(out_dir)  # refused before anything is planned or run
@@ -142,8 +150,14 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
             problems.append(str(exc))
     if problems:
         fail(str(ConfigError(problems)) if len(problems) > 1 else problems[0])
+    if spec.count() >= _ANNOUNCED_POINTS:
+        click.echo(f"checking {spec.count():,} points before anything runs", err=True)
     try:
-        plan = plan_sweep(spec)
+        plan = plan_sweep(spec, stop=stop_request, max_points=bound)
+    except SweepStopped as stopped:
+        click.echo(f"{stop_request.name} while checking the points ({stopped.checked:,} of "
+                   f"{spec.count():,} checked): nothing was run or written", err=True)
+        return exit_code_for(stopped.signum)
     except ConfigError as exc:
         fail(str(exc))
     except UnusableEnvironmentError as exc:
@@ -159,6 +173,8 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
         from flexlink.orchestrator.sweep.plan import describe_point
 
         for task in plan.tasks:
+            if stop_request:
+                return exit_code_for(stop_request.signum)
             click.echo(f"{task.index}: {describe_point(task.values)} ({task.points:,} "
                        "communication points)")
         click.echo(f"{len(plan.tasks)} points checked; nothing run")

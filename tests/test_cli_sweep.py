@@ -252,3 +252,73 @@ def test_ctrl_c_stops_cleanly_with_the_rows_so_far_and_resume_finishes(fmu_cache
     record = json.loads((out / "sweep.json").read_text())
     assert record["totals"]["resumed"] == len(rows) and record["totals"]["run"] == 6 - len(rows)
     assert [r["point"] for r in _rows(out)] == [str(i) for i in range(6)]
+
+
+def _line_within(stream, seconds: float) -> str:
+    """The next line of ``stream``, or ``""`` if none comes within ``seconds``."""
+    import queue
+    import threading
+
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: lines.put(stream.readline()), daemon=True).start()
+    try:
+        return lines.get(timeout=seconds)
+    except queue.Empty:
+        return ""
+
+
+def _limited_memory():
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (2 * 2**30, 2 * 2**30))
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--grid", "plant.payload_mass=1:2:3", "--samples", str(10**12)],
+     "--samples 1000000000000: draws 1,000,000,000,000 points, above the bound of 100,000 "
+     "(--max-points 1000000000000 raises it"),
+    (["--grid", "plant.payload_mass=1:2:1000", "--grid", "controller.F3=1:2:1000"],
+     "makes 1,000,000 points, above the bound of 100,000 (--max-points 1000000 raises it"),
+    (["--grid", "plant.payload_mass=1:2:3", "--max-points", "0"],
+     "--max-points 0: must be at least 1"),
+])
+def test_a_sweep_above_the_point_bound_is_refused_at_once(fmu_cache, tmp_path, args, fragment):
+    """Refused before a point is drawn: in the time of the start-up, within 2 GB of address
+    space (today's check ran for minutes and to gigabytes)."""
+    out = tmp_path / "big"
+    started = time.perf_counter()
+    proc = subprocess.run([*FLEXLINK, "sweep", *args, "--out", str(out), "--dry-run"],
+                          capture_output=True, text=True, env=_env(fmu_cache), timeout=60,
+                          preexec_fn=_limited_memory)
+    assert proc.returncode == 2, proc.stderr
+    assert fragment in proc.stderr
+    assert time.perf_counter() - started < 30
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_points_are_checked_stops_at_once_writing_nothing(
+        all_fmus, fmu_cache, tmp_path, signum):
+    out = tmp_path / "planned"
+    proc = subprocess.Popen([*FLEXLINK, "sweep", "--stop", "0.1", "--grid",
+                             "plant.payload_mass=1:2:30000", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env(fmu_cache))
+    try:
+        first = _line_within(proc.stderr, 60)  # said before the first point is checked
+        assert first == "checking 30,000 points before anything runs\n"
+        time.sleep(1.0)  # well into the checks (about 15 s of them)
+        assert proc.poll() is None
+        proc.send_signal(signum)
+        sent = time.perf_counter()
+        code = proc.wait(timeout=10)
+        seconds = time.perf_counter() - sent
+        stderr = proc.stderr.read()
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert code == 128 + signum, stderr
+    assert seconds < 1.0, seconds
+    assert f"{signal.Signals(signum).name} while checking the points (" in stderr
+    assert "of 30,000 checked): nothing was run or written" in stderr
+    assert not out.exists() and not list(tmp_path.iterdir())

@@ -22,13 +22,13 @@ Modules: :mod:`.spec` (axes, grid and samples, the ``[sweep]`` table),
 
 from .engine import SchedulerError, SweepResult, dask_client, default_workers, run_sweep
 from .output import METRIC_COLUMNS, PointRow
-from .plan import PointTask, SweepPlan, plan_sweep
-from .spec import Axis, SweepSpec, parse_axis, sweep_from_table
+from .plan import PointTask, SweepPlan, SweepStopped, plan_sweep
+from .spec import MAX_POINTS, Axis, SweepSpec, parse_axis, sweep_from_table
 from .worker import PointOutcome, run_point
 
 __all__ = [
-    "Axis", "SweepSpec", "parse_axis", "sweep_from_table",
-    "PointTask", "SweepPlan", "plan_sweep",
+    "Axis", "SweepSpec", "parse_axis", "sweep_from_table", "MAX_POINTS",
+    "PointTask", "SweepPlan", "SweepStopped", "plan_sweep",
     "PointOutcome", "run_point",
     "PointRow", "METRIC_COLUMNS",
     "SweepResult", "SchedulerError", "run_sweep", "dask_client", "default_workers",

@@ -237,7 +237,7 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
                              progress=progress, stop=request, client=client, on_row=on_row,
                              run_name=run_name)
     started = time.perf_counter()
-    plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec)
+    plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec, stop=stop)
     if keep_runs and out is None:
         raise ConfigError("keep_runs needs an output folder (--out)")
     if resume and out is None:

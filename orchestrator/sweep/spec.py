@@ -44,7 +44,12 @@ from ..schedules import SCHEDULES
 from ..system import CONTROLLERS, PLANT_MODES, SENSORS, STATE_SOURCES
 
 __all__ = ["Axis", "SweepSpec", "parse_axis", "axis_from_value", "sweep_from_table",
-           "SCENARIO_AXES", "SWEEP_KEYS"]
+           "SCENARIO_AXES", "SWEEP_KEYS", "MAX_POINTS", "points_bound_problem"]
+
+#: The most points a sweep makes unless ``max_points`` (``--max-points``) allows more:
+#: every point is made and checked in this process before anything runs (about 0.5 ms
+#: and some kilobytes each), so a count is refused before any point is drawn.
+MAX_POINTS = 100_000
 
 #: The scenario options an axis may vary, with the values each allows (``None``:
 #: a positive number, checked with the experiment).
@@ -118,8 +123,18 @@ def _read_value(raw: str) -> Any:
         raise ConfigError(f"<{len(raw)} characters>: cannot be read") from None
 
 
-def _range(where: str, start: Any, stop: Any, count: Any) -> tuple[list, tuple]:
-    """The values and ends of ``start:stop:count``.
+def points_bound_problem(what: str, count: int, max_points: int) -> str | None:
+    """The problem of ``count`` points above ``max_points`` (``None`` if within)."""
+    if count <= max_points:
+        return None
+    return (f"{what} {count:,} points, above the bound of {max_points:,} (--max-points "
+            f"{count} raises it; every point is made and checked before anything runs)")
+
+
+def _range(where: str, start: Any, stop: Any, count: Any,
+           max_points: int = MAX_POINTS) -> tuple[list, tuple]:
+    """The values and ends of ``start:stop:count`` (a count above ``max_points`` is
+    refused before any value is made).
 
     Raises
     ------
@@ -137,6 +152,10 @@ def _range(where: str, start: Any, stop: Any, count: Any) -> tuple[list, tuple]:
     elif count == 1 and not problems and start != stop:
         problems.append(f"{where}: a range of count 1 holds one value: write start = stop, "
                         "or a count >= 2")
+    else:
+        bound = points_bound_problem(f"{where}: the range makes", count, max_points)
+        if bound:
+            problems.append(bound)
     if problems:
         raise ConfigError(problems)
     values = [float(f"{v:.15g}") for v in np.linspace(float(start), float(stop), count)]
@@ -167,14 +186,15 @@ def _check_axis(where: str, name: str, values: Sequence[Any]) -> list[str]:
     return problems
 
 
-def parse_axis(text: str) -> Axis:
+def parse_axis(text: str, max_points: int = MAX_POINTS) -> Axis:
     """``NAME=V1,V2,...`` or ``NAME=start:stop:count`` (the ``--grid`` option).
 
     Raises
     ------
     ConfigError
         Every problem of the axis: no ``=``, an unknown name, no values, a
-        malformed or empty range, a value a scenario option does not allow.
+        malformed or empty range, a range of more than ``max_points`` values, a
+        value a scenario option does not allow.
     """
     where = f"--grid {text!r}" if len(text) <= 60 else f"--grid {text[:57]!r}..."
     name, sep, raw = text.partition("=")
@@ -188,7 +208,7 @@ def parse_axis(text: str) -> Axis:
             start, stop, count = (_read_value(p) if p else None for p in parts)
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None
-        values, span = _range(where, start, stop, count)
+        values, span = _range(where, start, stop, count, max_points)
     else:
         entries = [p.strip() for p in raw.split(",")] if raw else []
         if any(not e for e in entries) and entries:
@@ -205,7 +225,7 @@ def parse_axis(text: str) -> Axis:
     return Axis(name, tuple(values), span)
 
 
-def axis_from_value(name: str, value: Any) -> Axis:
+def axis_from_value(name: str, value: Any, max_points: int = MAX_POINTS) -> Axis:
     """An axis from a ``[sweep.grid]`` entry: a list, a ``"start:stop:count"`` string
     or a table ``{start, stop, count}``.
 
@@ -220,14 +240,14 @@ def axis_from_value(name: str, value: Any) -> Axis:
         if value.count(":") != 2:
             raise ConfigError(f"{where} = {shown(value)}: a string is a range "
                               "\"start:stop:count\"; give a list of values as [..]")
-        return parse_axis(f"{name}={value}")
+        return parse_axis(f"{name}={value}", max_points)
     if isinstance(value, dict):
         unknown = sorted(set(value) - {"start", "stop", "count"})
         if unknown:
             raise ConfigError(f"{where}: unknown key {unknown[0]!r}; allowed: start, stop, "
                               "count")
         values, span = _range(where, value.get("start"), value.get("stop"),
-                              value.get("count"))
+                              value.get("count"), max_points)
     elif isinstance(value, list):
         values = value
     else:
@@ -287,9 +307,16 @@ class SweepSpec:
     def names(self) -> list[str]:
         return [a.name for a in self.axes]
 
-    def problems(self, require_axes: bool = True) -> list[str]:
+    def count(self) -> int:
+        """The number of points, without making them."""
+        if self.samples is not None:
+            return self.samples
+        return math.prod(len(a.values) for a in self.axes)
+
+    def problems(self, require_axes: bool = True, max_points: int = MAX_POINTS) -> list[str]:
         """What is wrong with the spec as a whole (before any point is made); with
-        ``require_axes=False`` an empty spec is not one (its axes were refused)."""
+        ``require_axes=False`` an empty spec is not one (its axes were refused). More
+        than ``max_points`` points is a problem."""
         problems = []
         seen: set[str] = set()
         for axis in self.axes:
@@ -322,15 +349,28 @@ class SweepSpec:
             if isinstance(self.samples, bool) or not isinstance(self.samples, int) \
                     or self.samples < 1:
                 problems.append(f"--samples {shown(self.samples)}: must be a whole number >= 1")
+            else:
+                bound = points_bound_problem(f"--samples {self.samples}: draws", self.samples,
+                                             max_points)
+                if bound:
+                    problems.append(bound)
+        elif self.axes:
+            sizes = " x ".join(str(len(a.values)) for a in self.axes)
+            bound = points_bound_problem(
+                f"the grid ({' x '.join(self.names)}: {sizes} values) makes", self.count(),
+                max_points)
+            if bound:
+                problems.append(bound)
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             problems.append(f"--seed {shown(self.seed)}: must be a whole number >= 0")
         return problems
 
     def points(self) -> list[dict[str, Any]]:
         """Every point as ``{axis name: value}``, in order (index = row ``point``)."""
-        return list(self._draw())
+        return list(self.iter_points())
 
-    def _draw(self) -> Iterator[dict[str, Any]]:
+    def iter_points(self) -> Iterator[dict[str, Any]]:
+        """The points of :meth:`points` one by one (none is made before it is asked for)."""
         names = self.names
         if self.samples is None:
             for combo in itertools.product(*(a.values for a in self.axes)):
@@ -394,8 +434,8 @@ class SweepSpec:
 
 
 def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
-                     config=None) -> tuple[ScenarioOptions, list[Axis], int | None, int,
-                                           list[str]]:
+                     config=None, max_points: int = MAX_POINTS
+                     ) -> tuple[ScenarioOptions, list[Axis], int | None, int, list[str]]:
     """Read a ``[sweep]`` table: the base options, the axes, ``samples``, ``seed``.
 
     Returns
@@ -443,7 +483,7 @@ def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
         grid = {}
     for name, value in grid.items():
         try:
-            axes.append(axis_from_value(name, value))
+            axes.append(axis_from_value(name, value, max_points))
         except ConfigError as exc:
             problems.extend(exc.problems)
     base = ScenarioOptions(

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import signal
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from flexlink.orchestrator.scenario import (
     build_system,
     prepare_simulation,
 )
+from flexlink.orchestrator.stopping import StopRequest
 from flexlink.orchestrator.sweep import (
     METRIC_COLUMNS,
     PointRow,
@@ -338,3 +340,72 @@ def test_word_valued_axes_read_words():
     assert parse_axis("plant_modes=1,2").values == (1, 2)
     with pytest.raises(ConfigError, match="'false' not allowed; allowed: observer, true"):
         parse_axis("states=false")
+
+
+# ------------------------------------------------------------------ bounds and stops
+def _refused_quickly(action) -> ConfigError:
+    """``action()`` raises ConfigError within 0.5 s and 10 MB of Python allocations."""
+    import time
+    import tracemalloc
+
+    tracemalloc.start()
+    started = time.perf_counter()
+    try:
+        with pytest.raises(ConfigError) as caught:
+            action()
+        seconds = time.perf_counter() - started
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert seconds < 0.5 and peak < 10e6, (seconds, peak)
+    return caught.value
+
+
+def test_a_sweep_above_the_bound_is_refused_before_a_point_is_made():
+    from flexlink.orchestrator.sweep import MAX_POINTS
+
+    assert MAX_POINTS == 100_000  # the bound the help and the README state
+    grid = SweepSpec.from_text(["plant.payload_mass=1:2:1000", "controller.F3=1:2:1000"])
+    assert grid.count() == 10**6
+    problem = _refused_quickly(lambda: plan_sweep(grid)).problems[0]
+    assert problem == ("the grid (plant.payload_mass x controller.F3: 1000 x 1000 values) "
+                       "makes 1,000,000 points, above the bound of 100,000 (--max-points "
+                       "1000000 raises it; every point is made and checked before anything "
+                       "runs)")
+    drawn = SweepSpec.from_text(["plant.payload_mass=1:2:3"], samples=10**12)
+    problem = _refused_quickly(lambda: plan_sweep(drawn)).problems[0]
+    assert problem.startswith("--samples 1000000000000: draws 1,000,000,000,000 points, "
+                              "above the bound of 100,000 (--max-points 1000000000000")
+    # One range alone is refused before its values are made.
+    problem = _refused_quickly(lambda: parse_axis("plant.payload_mass=0:1:10000000000000"))
+    assert "the range makes 10,000,000,000,000 points, above the bound of 100,000" in str(
+        problem)
+    # A larger bound lets them through; the bound itself is a sweep's size, not an axis's.
+    assert parse_axis("plant.payload_mass=1:2:1001", max_points=1001).values[-1] == 2.0
+    assert grid.problems(max_points=10**6) == []
+    assert SweepSpec.from_text(["plant.payload_mass=1:2:3"], samples=MAX_POINTS).problems() \
+        == []
+
+
+class _StopAfter(StopRequest):
+    """Notes SIGTERM once it has been asked ``checks`` times (a signal mid-planning)."""
+
+    def __init__(self, checks: int) -> None:
+        super().__init__()
+        self.checks = checks
+
+    def __bool__(self) -> bool:
+        self.checks -= 1
+        if self.checks < 0 and self.signum is None:
+            self.note(signal.SIGTERM)
+        return super().__bool__()
+
+
+def test_planning_stops_at_the_next_point_after_a_signal():
+    from flexlink.orchestrator.sweep import SweepStopped
+
+    spec = SweepSpec.from_text(["plant.payload_mass=1:2:50"], base=ScenarioOptions(stop=0.1))
+    with pytest.raises(SweepStopped) as caught:
+        plan_sweep(spec, stop=_StopAfter(5))
+    assert caught.value.signum == signal.SIGTERM and caught.value.checked == 5
+    assert len(plan_sweep(spec, stop=StopRequest()).tasks) == 50
