@@ -85,6 +85,12 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed, max_poin
               help="Worker processes of the local cluster (default: the number of cores).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Submit to an existing Dask cluster (e.g. tcp://host:8786).")
+@click.option("--connect-timeout", type=float, default=None, metavar="SECONDS",
+              help="With --scheduler: refuse a scheduler that does not answer within this "
+                   "time (default 10).")
+@click.option("--cluster-timeout", type=float, default=None, metavar="SECONDS",
+              help="Give the points left error rows once the cluster has had no worker, or "
+                   "its scheduler no answer, for this long (default 60).")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path),
               default=Path("runs/sweep"), show_default=True, help="Output folder.")
 @click.option("--resume", is_flag=True,
@@ -110,8 +116,9 @@ def sweep(ctx, **options) -> None:
         exit_command(_sweep(ctx, scenario=scenario, stop_request=stop_request, **options))
 
 
-def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, out_dir, resume,
-           keep_runs, max_output, as_json, dry_run, scenario, stop_request) -> int:
+def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, connect_timeout,
+           cluster_timeout, out_dir, resume, keep_runs, max_output, as_json, dry_run, scenario,
+           stop_request) -> int:
 
     from flexlink.cli_cosim import MAX_OUTPUT, output_size, size_problem
     from flexlink.orchestrator.errors import ConfigError
@@ -119,6 +126,7 @@ def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, out_dir,
     from flexlink.orchestrator.scenario import UnusableEnvironmentError
     from flexlink.orchestrator.stopping import exit_code_for
     from flexlink.orchestrator.sweep import MAX_POINTS, SweepStopped, plan_sweep, run_sweep
+    from flexlink.orchestrator.sweep.engine import CLUSTER_TIMEOUT, CONNECT_TIMEOUT
 
     problems: list[str] = []
     if max_points is not None and max_points < 1:
@@ -136,6 +144,14 @@ def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, out_dir,
                         "cluster's own workers run the points: give one of them")
     if scheduler is not None and not scheduler.strip():
         problems.append("--scheduler '': give the scheduler's address (tcp://host:8786)")
+    if connect_timeout is not None and scheduler is None:
+        problems.append("--connect-timeout bounds reaching --scheduler: it needs --scheduler")
+    timeouts = {}
+    for option, value, default in (("--connect-timeout", connect_timeout, CONNECT_TIMEOUT),
+                                   ("--cluster-timeout", cluster_timeout, CLUSTER_TIMEOUT)):
+        if value is not None and not (math.isfinite(value) and 0 < value <= 86400):
+            problems.append(f"{option} {value!r}: must be a number of seconds in (0, 86400]")
+        timeouts[option] = default if value is None else value
     if max_output is not None and not keep_runs:
         problems.append("--max-output bounds the kept run folders: it needs --keep-runs")
     limit = MAX_OUTPUT if max_output is None else max_output
@@ -186,7 +202,8 @@ def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, out_dir,
     try:
         result = run_sweep(plan, out=out_dir, workers=workers, scheduler=scheduler,
                            resume=resume, keep_runs=keep_runs, stop=stop_request,
-                           progress=sys.stderr)
+                           progress=sys.stderr, connect_timeout=timeouts["--connect-timeout"],
+                           cluster_timeout=timeouts["--cluster-timeout"])
     except ConfigError as exc:
         fail(f"{exc}; {out_dir} is unchanged")
     except OSError as exc:

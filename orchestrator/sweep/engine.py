@@ -20,10 +20,12 @@ heartbeat that every shutdown races (:mod:`.worker_logs`).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import platform
 import signal
 import socket
+import struct
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -40,14 +42,31 @@ from .progress import SweepProgress
 from .spec import SweepSpec
 from .worker import run_point
 
-__all__ = ["run_sweep", "SweepResult", "dask_client", "default_workers", "SchedulerError"]
+__all__ = ["run_sweep", "SweepResult", "dask_client", "default_workers", "SchedulerError",
+           "probe_scheduler", "CONNECT_TIMEOUT", "CLUSTER_TIMEOUT"]
 
 #: How often the engine looks for finished points and signals [s].
 _POLL = 0.05
+#: How long reaching ``--scheduler`` may take by default, every step included (the
+#: connection, Dask's handshake, the client's registration) [s].
+CONNECT_TIMEOUT = 10.0
+#: How long a sweep waits by default with no worker on the cluster, or no answer from
+#: its scheduler, before the points left get ``error`` rows [s].
+CLUSTER_TIMEOUT = 60.0
+#: How often the engine asks the scheduler for its workers [s].
+_WATCH_INTERVAL = 1.0
+#: Dask's reason for the futures it cancels when the scheduler's connection is lost.
+_SCHEDULER_LOST = "scheduler-connection-lost"
+#: The longest handshake a scheduler sends (Dask's is about 100 bytes) [bytes].
+_HANDSHAKE_BYTES = 64 * 1024
 
 
 class SchedulerError(ConfigError):
     """The cluster named by ``--scheduler`` cannot be reached."""
+
+
+class _StoppedConnecting(Exception):  # noqa: N818 - a stop, not an error
+    """A signal was noted while the client connected."""
 
 
 def default_workers() -> int:
@@ -133,29 +152,178 @@ def _workers_without_sigint() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
+def _receive(sock: socket.socket, count: int, deadline: float) -> bytes:
+    data = bytearray()
+    while len(data) < count:
+        sock.settimeout(max(deadline - time.monotonic(), 1e-3))
+        chunk = sock.recv(count - len(data))
+        if not chunk:
+            raise ConnectionResetError("the connection was closed")
+        data += chunk
+    return bytes(data)
+
+
+def probe_scheduler(address: str, deadline: float, timeout: float = CONNECT_TIMEOUT) -> None:
+    """Check that a Dask scheduler answers at ``address`` (``tcp://host:port``) before a
+    client is made: one connection, Dask's handshake both ways, closed again.
+
+    Dask's own client would wait without end for a listener that never answers, and
+    allocate whatever size the first bytes of another protocol's answer spell (an HTTP
+    server's ``HTTP/1.1`` is 3 EiB). Addresses of other schemes (``tls://``) are left to
+    the client.
+
+    Raises
+    ------
+    SchedulerError
+        Naming the address and what answered there (nothing listening, no answer before
+        ``deadline`` on :func:`time.monotonic`, something that is not Dask); ``timeout``
+        is the time the deadline allowed in all (named in the message).
+    """
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.protocol.core import dumps, loads
+    from distributed.protocol.utils import pack_frames, unpack_frames
+
+    where = f"--scheduler {address}"
+    try:
+        scheme, location = parse_address(address)
+        if scheme != "tcp":
+            return
+        host, port = parse_host_port(location, 8786)
+    except (ValueError, TypeError) as exc:
+        raise SchedulerError(f"{where}: not an address ({exc}); give tcp://host:port") from None
+    try:
+        sock = socket.create_connection((host, port),
+                                        timeout=max(deadline - time.monotonic(), 1e-3))
+    except ConnectionRefusedError:
+        raise SchedulerError(f"{where}: nothing listens there (connection refused)") from None
+    except TimeoutError:
+        raise SchedulerError(f"{where}: no connection within {timeout:g} s "
+                             "(--connect-timeout)") from None
+    except OSError as exc:
+        raise SchedulerError(f"{where}: cannot connect ({exc})") from None
+    with sock:
+        try:
+            # Dask's handshake, plus a key Dask ignores whose blank line ends a request
+            # for a line-reading server (HTTP), which then answers at once.
+            mine = pack_frames(dumps({"compression": None,
+                                      "python": tuple(sys.version_info)[:3],
+                                      "pickle-protocol": 5,
+                                      "flexlink-probe": "\r\n\r\n"}))
+            sock.settimeout(max(deadline - time.monotonic(), 1e-3))
+            sock.sendall(struct.pack("Q", len(mine)) + mine)
+            (size,) = struct.unpack("Q", _receive(sock, 8, deadline))
+            if not 0 < size <= _HANDSHAKE_BYTES:
+                raise ValueError(f"a message of {size} bytes")
+            theirs = loads(unpack_frames(_receive(sock, size, deadline)), deserialize=False)
+            if not isinstance(theirs, dict) or "pickle-protocol" not in theirs:
+                raise ValueError("not Dask's handshake")
+        except TimeoutError:
+            raise SchedulerError(
+                f"{where}: accepted the connection but sent no Dask handshake within "
+                f"{timeout:g} s (--connect-timeout): not a Dask scheduler, or a frozen "
+                "one") from None
+        except OSError as exc:
+            raise SchedulerError(f"{where}: the connection was closed during Dask's "
+                                 f"handshake ({exc}): not a Dask scheduler?") from None
+        except Exception:  # noqa: BLE001 - whatever another protocol's bytes decode to
+            raise SchedulerError(
+                f"{where}: what answers there is not a Dask scheduler (another protocol: "
+                "a dashboard's HTTP port? a scheduler's is usually 8786)") from None
+
+
+def _connect(address: str, timeout: float, stop: StopRequest | None):
+    """A client of the scheduler at ``address`` within ``timeout`` seconds in all; a
+    signal noted in ``stop`` meanwhile raises :class:`_StoppedConnecting` at once.
+
+    The connection is made in a thread of its own while this one watches the clock and
+    the stop request (Dask's synchronous client blocks its caller and ignores both).
+    """
+    import threading
+
+    from distributed import Client
+
+    deadline = time.monotonic() + timeout
+    made: dict[str, Any] = {}
+    lock = threading.Lock()
+
+    def connect() -> None:
+        try:
+            probe_scheduler(address, deadline, timeout)
+            client = Client(address, timeout=max(deadline - time.monotonic(), 0.1))
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread
+            made["error"] = exc
+            return
+        with lock:
+            if made.get("abandoned"):
+                client.close()
+            else:
+                made["client"] = client
+
+    thread = threading.Thread(target=connect, name="flexlink-connect", daemon=True)
+    thread.start()
+    while True:
+        thread.join(_POLL)
+        if not thread.is_alive():
+            break
+        if stop or time.monotonic() > deadline + 1.0:
+            with lock:
+                made["abandoned"] = True
+            if stop:
+                raise _StoppedConnecting
+            raise SchedulerError(f"--scheduler {address}: no answer within {timeout:g} s "
+                                 "(--connect-timeout)")
+    if "client" in made:
+        return made["client"]
+    exc = made.get("error")
+    if isinstance(exc, SchedulerError):
+        raise exc
+    if isinstance(exc, (OSError, TimeoutError, ValueError)):
+        raise SchedulerError(f"--scheduler {address}: cannot connect "
+                             f"({type(exc).__name__}: {exc})")
+    raise SchedulerError(f"--scheduler {address}: the Dask client failed "
+                         f"({type(exc).__name__}: {exc})")
+
+
+def _close_client(client) -> None:
+    """Close a client in bounded time; after its scheduler was lost, without the
+    tracebacks of the reconnection the close cancels."""
+    logger = logging.getLogger("distributed.client")
+    level = logger.level
+    if client.status != "running":
+        logger.setLevel(logging.CRITICAL)
+    try:
+        client.close(timeout=5)
+    except Exception:  # noqa: BLE001, S110 - a scheduler that cannot be told: nothing to do
+        pass
+    finally:
+        logger.setLevel(level)
+
+
 @contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None,
-                connect_timeout: float = 10.0) -> Iterator[tuple[Any, str]]:
+                connect_timeout: float = CONNECT_TIMEOUT,
+                stop: StopRequest | None = None) -> Iterator[tuple[Any, str]]:
     """A Dask client and a description of its cluster: a new ``LocalCluster`` of
     ``workers`` processes (one thread each), or the cluster at ``scheduler``.
 
     Raises
     ------
     SchedulerError
-        If ``scheduler`` cannot be reached within ``connect_timeout`` seconds.
+        If no Dask scheduler answers at ``scheduler`` within ``connect_timeout``
+        seconds (all steps together).
     """
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
         try:
-            client = Client(scheduler, timeout=connect_timeout)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise SchedulerError(f"--scheduler {scheduler!r}: cannot connect "
-                                 f"({type(exc).__name__}: {exc})") from None
+            client = _connect(scheduler, connect_timeout, stop)
+        except _StoppedConnecting:
+            yield None, f"scheduler {scheduler} (not connected: stopped)"
+            return
         try:
             yield client, f"scheduler {scheduler}"
         finally:
-            client.close()
+            _close_client(client)
         return
     n = workers or default_workers()
     with _workers_without_sigint():
@@ -181,7 +349,9 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
               resume: bool = False, keep_runs: bool = False, reuse: bool = True,
               progress: TextIO | None = None, stop: StopRequest | None = None,
               client=None, on_row: Callable[[PointRow], None] | None = None,
-              run_name: Callable[[int, dict[str, Any]], str] | None = None) -> SweepResult:
+              run_name: Callable[[int, dict[str, Any]], str] | None = None,
+              connect_timeout: float = CONNECT_TIMEOUT,
+              cluster_timeout: float = CLUSTER_TIMEOUT) -> SweepResult:
     """Run every point of a sweep; one row per point.
 
     Parameters
@@ -217,6 +387,15 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
         ``run_name(index, values)``: the name of a kept run folder below
         ``out/runs/`` (default ``point-NNNN``); one per point, the same in every
         session.
+    connect_timeout : float
+        Seconds that reaching ``scheduler`` may take, all steps together
+        (:data:`CONNECT_TIMEOUT`); a signal cuts it short.
+    cluster_timeout : float
+        Seconds without a worker on the cluster, or without an answer from its
+        scheduler, after which the points left get ``error`` rows
+        (:data:`CLUSTER_TIMEOUT`). A worker that leaves while others stay (or a local
+        cluster's worker that its nanny restarts) only has its points run again, said
+        on ``progress``; a lost scheduler's points are ``error`` rows at once.
 
     Returns
     -------
@@ -235,7 +414,8 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
             return run_sweep(spec, out=out, workers=workers, scheduler=scheduler,
                              resume=resume, keep_runs=keep_runs, reuse=reuse,
                              progress=progress, stop=request, client=client, on_row=on_row,
-                             run_name=run_name)
+                             run_name=run_name, connect_timeout=connect_timeout,
+                             cluster_timeout=cluster_timeout)
     started = time.perf_counter()
     plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec, stop=stop)
     if keep_runs and out is None:
@@ -252,10 +432,10 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
         if todo and not stop:
             if client is not None:
                 cluster = f"given client ({client.scheduler.address})"
-                session.run(client, todo, keep_runs, reuse, stop)
+                session.run(client, todo, keep_runs, reuse, stop, cluster_timeout)
             else:
                 cluster = session.run_on_cluster(workers, scheduler, todo, keep_runs, reuse,
-                                                 stop)
+                                                 stop, connect_timeout, cluster_timeout)
         session.meter.close()
         status = status_for(stop.signum) if stop else "complete"
         result = SweepResult(plan, session.ordered(), status,
@@ -295,6 +475,7 @@ class _Session:
         self.on_row = on_row
         self.instances = {"reused": 0, "instantiated": 0}
         self.workers: set[str] = set()
+        self.lost_workers = 0
         self.timing = {"plan_time": plan.seconds, "cluster_start_time": 0.0,
                        "run_time": 0.0, "cluster_close_time": 0.0}
 
@@ -308,52 +489,74 @@ class _Session:
         if self.on_row is not None:
             self.on_row(row)
 
-    def run_on_cluster(self, workers, scheduler, todo, keep_runs, reuse, stop) -> str:
+    def run_on_cluster(self, workers, scheduler, todo, keep_runs, reuse, stop,
+                       connect_timeout: float = CONNECT_TIMEOUT,
+                       cluster_timeout: float = CLUSTER_TIMEOUT) -> str:
         """Run ``todo`` on a new local cluster or the one at ``scheduler``; its
         description."""
         mark = time.perf_counter()
         self.meter.show_phase(f"connecting to {scheduler}" if scheduler else
                               f"starting {workers or default_workers()} worker processes")
-        with dask_client(workers, scheduler) as (client, cluster):
+        with dask_client(workers, scheduler, connect_timeout, stop) as (client, cluster):
             self.timing["cluster_start_time"] = time.perf_counter() - mark
-            self.meter.show_phase("" if client.scheduler_info().get("workers") else
-                                  "the scheduler has no workers yet: waiting for them")
-            self.run(client, todo, keep_runs, reuse, stop)
+            if client is not None:
+                self.run(client, todo, keep_runs, reuse, stop, cluster_timeout)
             mark = time.perf_counter()
         self.timing["cluster_close_time"] = time.perf_counter() - mark
         return cluster
 
-    def run(self, client, todo, keep_runs, reuse, stop) -> None:
-        """Submit ``todo`` and add a row for each point as it finishes, until all have
-        or ``stop`` notes a signal (the rest are cancelled)."""
+    def run(self, client, todo, keep_runs, reuse, stop,
+            cluster_timeout: float = CLUSTER_TIMEOUT) -> None:
+        """Submit ``todo`` and add a row for each point as it finishes, until all have,
+        ``stop`` notes a signal (the rest are cancelled) or the cluster is lost (the rest
+        get ``error`` rows that say why)."""
         from distributed import as_completed
 
         started = time.perf_counter()
         tag = f"{os.getpid()}-{time.time_ns()}"
+        address = client.scheduler.address
+        watch = _ClusterWatch(client, address, cluster_timeout, self.meter.say)
         futures = {client.submit(run_point, task, keep_runs, reuse, pure=False,
                                  key=f"flexlink-point-{tag}-{task.index}",
                                  priority=-task.index): task for task in todo}
         waiting = as_completed(futures)
         try:
             while not waiting.is_empty() and not stop:
-                if not waiting.has_ready():
-                    time.sleep(_POLL)
-                    self.meter.tick()
+                if waiting.has_ready():
+                    for future in waiting.next_batch(block=False):
+                        self._finished(futures.pop(future), future, address)
+                    watch.worked()
                     continue
-                for future in waiting.next_batch(block=False):
-                    self._finished(futures.pop(future), future)
+                lost = watch.check()
+                if lost is not None:
+                    self.meter.say(f"{lost}: the {len(futures)} points left get error rows")
+                    for task in sorted(futures.values(), key=lambda t: t.index):
+                        self._error(task, lost)
+                    break
+                time.sleep(_POLL)
+                self.meter.tick()
         finally:
             self.timing["run_time"] = time.perf_counter() - started
-            if futures:
+            self.lost_workers = watch.lost
+            if futures and watch.answering:
                 client.cancel(list(futures), force=True)
+            watch.close()
 
-    def _finished(self, task, future) -> None:
+    def _error(self, task, reason: str) -> None:
+        self.add(PointRow.from_summary(task.index, task.values, None, "error", reason,
+                                       None, None))
+
+    def _finished(self, task, future, address: str) -> None:
         try:
             outcome = future.result()
-        except Exception as exc:  # noqa: BLE001 - a lost worker is the point's row
-            self.add(PointRow.from_summary(
-                task.index, task.values, None, "error",
-                f"the worker running it was lost ({type(exc).__name__}: {exc})", None, None))
+        except Exception as exc:  # noqa: BLE001 - a lost worker or scheduler is the row
+            if getattr(exc, "reason", None) == _SCHEDULER_LOST:
+                reason = f"the scheduler at {address} was lost before the point finished"
+            elif type(exc).__name__ == "KilledWorker":
+                reason = f"every worker that ran it was lost ({exc})"
+            else:
+                reason = f"the cluster could not run it ({type(exc).__name__}: {exc})"
+            self._error(task, reason)
             return
         self.instances["reused"] += outcome.reused
         self.instances["instantiated"] += outcome.instantiated
@@ -377,4 +580,90 @@ class _Session:
             "error": by_status.get("error", 0), "wall_time": wall_time, **self.timing,
             "point_wall_time": sum(r.wall_time or 0.0 for r in ordered if not r.resumed),
             "fmu_instances": dict(self.instances), "workers": len(self.workers),
+            "lost_workers": self.lost_workers,
         }
+
+
+class _ClusterWatch:
+    """The cluster's workers and its scheduler's answers, asked for every
+    :data:`_WATCH_INTERVAL` seconds without blocking the sweep (a frozen scheduler would
+    block Dask's synchronous calls for good).
+
+    :meth:`check` says a worker that leaves (Dask runs its points again elsewhere) and a
+    cluster without workers (``waiting for workers on ADDRESS``), and returns why the
+    sweep cannot go on once the cluster has had no worker, or the scheduler has not
+    answered, for ``timeout`` seconds.
+    """
+
+    def __init__(self, client, address: str, timeout: float,
+                 say: Callable[[str], None]) -> None:
+        self.client = client
+        self.address = address
+        self.timeout = timeout
+        self.say = say
+        self.workers: set[str] | None = None
+        self.lost = 0
+        self.pending = None
+        self.asked = -math.inf
+        self.answered = time.monotonic()
+        self.idle_since: float | None = None
+
+    @property
+    def answering(self) -> bool:
+        """The scheduler answered lately (a call to it will not block for good)."""
+        return time.monotonic() - self.answered < max(2 * _WATCH_INTERVAL, 1.0) and \
+            self.client.status == "running"
+
+    def _ask(self) -> None:
+        import asyncio
+
+        scheduler = self.client.scheduler
+        if self.client.status != "running" or scheduler is None:
+            return
+        self.pending = asyncio.run_coroutine_threadsafe(
+            scheduler.identity(n_workers=-1), self.client.loop.asyncio_loop)
+        self.asked = time.monotonic()
+
+    def _answer(self, info: dict[str, Any]) -> None:
+        now = self.answered = time.monotonic()
+        workers = set(info.get("workers", ()))
+        for gone in sorted((self.workers or set()) - workers):
+            self.lost += 1
+            self.say(f"worker {gone} left the cluster: Dask runs its points again (on the "
+                     "other workers, or on this one once its nanny restarts it; a point that "
+                     "loses 3 workers gets an error row)")
+        if not workers and self.idle_since is None:
+            self.idle_since = now
+            self.say(f"waiting for workers on {self.address} (up to {self.timeout:g} s: "
+                     "--cluster-timeout)")
+        elif workers:
+            self.idle_since = None
+        self.workers = workers
+
+    def worked(self) -> None:
+        """A point finished: some worker was there (whatever the last answer said)."""
+        self.idle_since = None
+
+    def check(self) -> str | None:
+        """``None`` while the sweep can go on, else why it cannot."""
+        now = time.monotonic()
+        if self.pending is not None and self.pending.done():
+            try:
+                self._answer(self.pending.result())
+            except Exception:  # noqa: BLE001, S110 - unanswered: the clock below decides
+                pass
+            self.pending = None
+        if self.pending is None and now - self.asked >= _WATCH_INTERVAL:
+            self._ask()
+        if now - self.answered > self.timeout:
+            return (f"the scheduler at {self.address} has not answered for "
+                    f"{self.timeout:g} s (--cluster-timeout): lost or frozen")
+        # (An answer must confirm the whole time without workers: a stale one does not.)
+        if self.idle_since is not None and self.answered - self.idle_since > self.timeout:
+            return (f"no worker on the cluster at {self.address} for {self.timeout:g} s "
+                    "(--cluster-timeout): its workers were lost or never came")
+        return None
+
+    def close(self) -> None:
+        if self.pending is not None:
+            self.pending.cancel()

@@ -53,6 +53,16 @@ class SweepProgress:
         self.phase = text
         self._draw(force=True)
 
+    def say(self, text: str) -> None:
+        """One line of news (a lost worker), written whether or not the stream is a
+        terminal, above the bar."""
+        if self.shown:
+            self.stream.write("\r\x1b[K")
+        self.stream.write(text + "\n")
+        self.stream.flush()
+        if self.shown:
+            self._draw(force=True)
+
     def update(self, row) -> None:
         self.phase = ""
         self.done += 1
