@@ -22,6 +22,7 @@ import pytest
 from click.testing import CliRunner
 
 from flexlink.cli import main
+from tests.orchestrator.listeners import closed_port, dask_processes, http_server, listener
 
 FLEXLINK = [sys.executable, "-m", "flexlink"]
 #: 6 points: both plants x three switching gains; F3 = 1e4 drives the observer out of its
@@ -322,3 +323,83 @@ def test_a_signal_while_the_points_are_checked_stops_at_once_writing_nothing(
     assert f"{signal.Signals(signum).name} while checking the points (" in stderr
     assert "of 30,000 checked): nothing was run or written" in stderr
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------ --scheduler
+_POINTS = ["--stop", "0.1", "--grid", "plant.payload_mass=3,4"]
+
+
+def _scheduler_sweep(fmu_cache, out, address, *args, timeout=120):
+    started = time.perf_counter()
+    proc = subprocess.run([*FLEXLINK, "sweep", *_POINTS, "--out", str(out), "--scheduler",
+                           address, *args], capture_output=True, text=True,
+                          env=_env(fmu_cache), timeout=timeout)
+    return proc, time.perf_counter() - started
+
+
+@pytest.mark.parametrize("kind, fragment", [
+    ("closed", "nothing listens there (connection refused)"),
+    ("silent", "accepted the connection but sent no Dask handshake within 1 s "
+               "(--connect-timeout): not a Dask scheduler, or a frozen one"),
+    ("junk", "what answers there is not a Dask scheduler"),
+    ("http", "what answers there is not a Dask scheduler"),
+])
+def test_an_address_without_a_dask_scheduler_is_exit_2_naming_it(all_fmus, fmu_cache, tmp_path,
+                                                                   kind, fragment):
+    """Before: a closed port cost Dask's 10 s of retries, a silent listener hung, an HTTP
+    port was 'unexpected error (MemoryError: Unable to allocate 3.07 EiB)'."""
+    out = tmp_path / "sweep"
+    if kind == "closed":
+        proc, seconds = _scheduler_sweep(fmu_cache, out, closed_port())
+    elif kind == "http":
+        with http_server() as address:
+            proc, seconds = _scheduler_sweep(fmu_cache, out, address)
+    else:
+        answer = None if kind == "silent" else b"HTTP/1.1 400 Bad Request\r\n\r\n"
+        with listener(answer) as (address, _):
+            proc, seconds = _scheduler_sweep(fmu_cache, out, address, "--connect-timeout", "1")
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith("Error: --scheduler tcp://127.0.0.1:")
+    assert fragment in proc.stderr and f"; {out} is unchanged" in proc.stderr
+    assert seconds < 60, seconds  # the silent listener hung (the bounds: test_sweep_cluster)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_connecting_ends_the_sweep_at_once(all_fmus, fmu_cache, tmp_path,
+                                                         signum):
+    with listener(None) as (address, accepted):
+        proc = subprocess.Popen([*FLEXLINK, "sweep", *_POINTS, "--out", str(tmp_path / "s"),
+                                 "--scheduler", address, "--connect-timeout", "300"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=_env(fmu_cache))
+        try:
+            deadline = time.monotonic() + 60
+            while not accepted:  # the sweep is connecting
+                assert time.monotonic() < deadline and proc.poll() is None
+                time.sleep(0.02)
+            proc.send_signal(signum)
+            sent = time.perf_counter()
+            code = proc.wait(timeout=10)
+            seconds = time.perf_counter() - sent
+            stderr = proc.stderr.read()
+        finally:
+            proc.kill()
+            proc.communicate()
+    assert code == 128 + signum, stderr
+    assert seconds < 1.0, seconds
+    assert "Traceback" not in stderr
+
+
+def test_a_scheduler_without_workers_is_said_even_with_json(all_fmus, fmu_cache, tmp_path):
+    out = tmp_path / "idle"
+    with dask_processes(tmp_path, None, _env(fmu_cache)) as (address, _):
+        proc, seconds = _scheduler_sweep(fmu_cache, out, address, "--cluster-timeout", "1",
+                                         "--json")
+    assert proc.returncode == 1, proc.stderr
+    assert f"waiting for workers on {address} (up to 1 s: --cluster-timeout)" in proc.stderr
+    record = json.loads(proc.stdout)
+    assert record["totals"]["error"] == 2 and record["status"] == "complete"
+    assert [r["error"] for r in _rows(out)] == [
+        f"no worker on the cluster at {address} for 1 s (--cluster-timeout): its workers "
+        "were lost or never came"] * 2
