@@ -8,6 +8,13 @@ points run on a local cluster of worker processes (or the cluster at
 point has its row (``complete`` or ``failed``: a diverging point is a result), 1
 when some point could not run (status ``error``), 130 / 143 / 129 when a signal
 stopped the sweep (the rows so far are written; ``--resume`` goes on from them).
+
+Bounds: a sweep of more than 100,000 points is refused before any is drawn
+(``--max-points`` raises it), and a signal while the points are checked exits at
+once with nothing written. ``--scheduler`` must answer as a Dask scheduler within
+``--connect-timeout`` (10 s; else exit 2 naming the address); the points left get
+``error`` rows once the cluster has had no worker, or its scheduler no answer, for
+``--cluster-timeout`` (60 s).
 """
 
 from __future__ import annotations

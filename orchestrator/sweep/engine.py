@@ -11,6 +11,18 @@ cluster through its scheduler's address. Rows are written as points finish
 a row with its status; a signal (Ctrl-C) cancels the points not yet finished and
 the folder is written with the rows so far.
 
+The sweep never waits without end on its cluster. Reaching ``--scheduler`` takes at
+most ``connect_timeout`` (:data:`CONNECT_TIMEOUT`, 10 s) in all, and only succeeds
+if a Dask scheduler answers there (:func:`probe_scheduler`); a signal cuts the wait
+short. While points run, the scheduler is asked for its workers every second: a
+worker that leaves is said (Dask runs its points again, on another worker or on the
+same one once its nanny restarts it; a point that loses three workers is an
+``error`` row), and once the cluster has had no worker, or the scheduler has not
+answered, for ``cluster_timeout`` (:data:`CLUSTER_TIMEOUT`, 60 s) the points left
+get ``error`` rows that say which (within about a second more). A point that Dask
+cancels because the scheduler's connection was lost is an ``error`` row at once,
+blaming the scheduler.
+
 The local cluster's worker processes are started with SIGINT blocked, so the
 Ctrl-C a terminal sends to its whole process group reaches only the sweep
 process, which then stops the workers itself, and their logs leave out the
@@ -55,6 +67,8 @@ CONNECT_TIMEOUT = 10.0
 CLUSTER_TIMEOUT = 60.0
 #: How often the engine asks the scheduler for its workers [s].
 _WATCH_INTERVAL = 1.0
+#: The longest wait for the scheduler to cancel the points left after a stop [s].
+_CANCEL_WAIT = 5.0
 #: Dask's reason for the futures it cancels when the scheduler's connection is lost.
 _SCHEDULER_LOST = "scheduler-connection-lost"
 #: The longest handshake a scheduler sends (Dask's is about 100 bytes) [bytes].
@@ -282,6 +296,22 @@ def _connect(address: str, timeout: float, stop: StopRequest | None):
                              f"({type(exc).__name__}: {exc})")
     raise SchedulerError(f"--scheduler {address}: the Dask client failed "
                          f"({type(exc).__name__}: {exc})")
+
+
+def _bounded(call: Callable[[], Any], seconds: float) -> None:
+    """``call()`` in a thread of its own, waited for at most ``seconds`` (a frozen
+    scheduler never answers Dask's synchronous calls)."""
+    import threading
+
+    def run() -> None:
+        try:
+            call()
+        except Exception:  # noqa: BLE001, S110 - a lost scheduler: nothing left to tell it
+            pass
+
+    thread = threading.Thread(target=run, name="flexlink-bounded-call", daemon=True)
+    thread.start()
+    thread.join(seconds)
 
 
 def _close_client(client) -> None:
@@ -522,25 +552,26 @@ class _Session:
         waiting = as_completed(futures)
         try:
             while not waiting.is_empty() and not stop:
-                if waiting.has_ready():
+                ready = waiting.has_ready()
+                if ready:
                     for future in waiting.next_batch(block=False):
                         self._finished(futures.pop(future), future, address)
                     watch.worked()
-                    continue
                 lost = watch.check()
                 if lost is not None:
                     self.meter.say(f"{lost}: the {len(futures)} points left get error rows")
                     for task in sorted(futures.values(), key=lambda t: t.index):
                         self._error(task, lost)
                     break
-                time.sleep(_POLL)
-                self.meter.tick()
+                if not ready:
+                    time.sleep(_POLL)
+                    self.meter.tick()
         finally:
             self.timing["run_time"] = time.perf_counter() - started
             self.lost_workers = watch.lost
-            if futures and watch.answering:
-                client.cancel(list(futures), force=True)
             watch.close()
+            if futures and client.status == "running":
+                _bounded(lambda: client.cancel(list(futures), force=True), _CANCEL_WAIT)
 
     def _error(self, task, reason: str) -> None:
         self.add(PointRow.from_summary(task.index, task.values, None, "error", reason,
@@ -608,12 +639,6 @@ class _ClusterWatch:
         self.answered = time.monotonic()
         self.idle_since: float | None = None
 
-    @property
-    def answering(self) -> bool:
-        """The scheduler answered lately (a call to it will not block for good)."""
-        return time.monotonic() - self.answered < max(2 * _WATCH_INTERVAL, 1.0) and \
-            self.client.status == "running"
-
     def _ask(self) -> None:
         import asyncio
 
@@ -641,8 +666,10 @@ class _ClusterWatch:
         self.workers = workers
 
     def worked(self) -> None:
-        """A point finished: some worker was there (whatever the last answer said)."""
+        """A point finished: the scheduler and some worker were there (whatever the last
+        answer said)."""
         self.idle_since = None
+        self.answered = max(self.answered, time.monotonic())
 
     def check(self) -> str | None:
         """``None`` while the sweep can go on, else why it cannot."""
