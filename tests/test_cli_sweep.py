@@ -403,3 +403,18 @@ def test_a_scheduler_without_workers_is_said_even_with_json(all_fmus, fmu_cache,
     assert [r["error"] for r in _rows(out)] == [
         f"no worker on the cluster at {address} for 1 s (--cluster-timeout): its workers "
         "were lost or never came"] * 2
+
+
+def test_the_new_bounds_options_are_checked_with_the_others(fmu_cache, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
+    result = CliRunner().invoke(main, [
+        "sweep", "--grid", "plant.payload_mass=1,2", "--connect-timeout", "nan",
+        "--cluster-timeout", "0", "--max-points", "-3", "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2
+    for fragment in ("--max-points -3: must be at least 1",
+                     "--connect-timeout bounds reaching --scheduler: it needs --scheduler",
+                     "--connect-timeout nan: must be a number of seconds in (0, 86400]",
+                     "--cluster-timeout 0.0: must be a number of seconds in (0, 86400]",
+                     "4 problems"):
+        assert fragment in result.output
+    assert not (tmp_path / "s").exists()
