@@ -8,6 +8,13 @@ points run on a local cluster of worker processes (or the cluster at
 point has its row (``complete`` or ``failed``: a diverging point is a result), 1
 when some point could not run (status ``error``), 130 / 143 / 129 when a signal
 stopped the sweep (the rows so far are written; ``--resume`` goes on from them).
+
+Bounds: a sweep of more than 100,000 points is refused before any is drawn
+(``--max-points`` raises it), and a signal while the points are checked exits at
+once with nothing written. ``--scheduler`` must answer as a Dask scheduler within
+``--connect-timeout`` (10 s; else exit 2 naming the address); the points left get
+``error`` rows once the cluster has had no worker, or its scheduler no answer, for
+``--cluster-timeout`` (60 s).
 """
 
 from __future__ import annotations
@@ -24,9 +31,11 @@ __all__ = ["sweep"]
 
 #: Rows printed as a table at the end (more: only the totals).
 _TABLE_ROWS = 60
+#: From this many points on, checking them is announced (it takes about 0.5 ms a point).
+_ANNOUNCED_POINTS = 1000
 
 
-def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
+def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed, max_points: int):
     """The sweep spec from ``--config`` (its ``[sweep]`` table and system) and the
     command line (which wins), and every problem found reading them."""
     from flexlink.orchestrator.errors import ConfigError
@@ -42,7 +51,8 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
         table = data.pop("sweep", {})
         system = data if data else None
         base, axes, file_samples, file_seed, found = sweep_from_table(
-            table, system=system, config=config if system is not None else None)
+            table, system=system, config=config if system is not None else None,
+            max_points=max_points)
         problems += found
         given = {name: value for name, value in scenario.items()
                  if name not in ("params", "config", "master") and value is not None}
@@ -54,7 +64,7 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
     given_axes: dict[str, str] = {}
     for text in grid:
         try:
-            axis = parse_axis(text)
+            axis = parse_axis(text, max_points)
         except ConfigError as exc:
             problems.extend(exc.problems)
             continue
@@ -82,10 +92,19 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
 @click.option("--samples", type=int, default=None,
               help="Draw this many random points inside the axes' ranges instead of the grid.")
 @click.option("--seed", type=int, default=None, help="Seed of --samples (default 0).")
+@click.option("--max-points", type=int, default=None, metavar="N",
+              help="Allow a sweep of more than 100,000 points (each is checked before "
+                   "anything runs).")
 @click.option("--workers", type=int, default=None,
               help="Worker processes of the local cluster (default: the number of cores).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Submit to an existing Dask cluster (e.g. tcp://host:8786).")
+@click.option("--connect-timeout", type=float, default=None, metavar="SECONDS",
+              help="With --scheduler: refuse a scheduler that does not answer within this "
+                   "time (default 10).")
+@click.option("--cluster-timeout", type=float, default=None, metavar="SECONDS",
+              help="Give the points left error rows once the cluster has had no worker, or "
+                   "its scheduler no answer, for this long (default 60).")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path),
               default=Path("runs/sweep"), show_default=True, help="Output folder.")
 @click.option("--resume", is_flag=True,
@@ -100,32 +119,35 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed):
 @click.option("--dry-run", is_flag=True,
               help="Check the whole sweep and list its points; run nothing.")
 @click.pass_context
-def sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_runs, max_output,
-          as_json, dry_run, **scenario) -> None:
+def sweep(ctx, **options) -> None:
     """Run a set of co-simulations (the product of --grid axes, or --samples random
     points) on Dask and write one row per point into OUT/sweep.csv."""
     from flexlink.orchestrator.stopping import exit_command, for_command
 
+    scenario = {name: options.pop(name) for name in SCENARIO_PARAMETERS}
     stop_request, scope = for_command()
     with scope:
-        exit_command(_sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume,
-                            keep_runs, max_output, as_json, dry_run, scenario, stop_request))
+        exit_command(_sweep(ctx, scenario=scenario, stop_request=stop_request, **options))
 
 
-def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_runs,
-           max_output, as_json, dry_run, scenario, stop_request) -> int:
+def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, connect_timeout,
+           cluster_timeout, out_dir, resume, keep_runs, max_output, as_json, dry_run, scenario,
+           stop_request) -> int:
 
     from flexlink.cli_cosim import MAX_OUTPUT, output_size, size_problem
     from flexlink.orchestrator.errors import ConfigError
     from flexlink.orchestrator.run_folder import RunFolder
     from flexlink.orchestrator.scenario import UnusableEnvironmentError
     from flexlink.orchestrator.stopping import exit_code_for
-    from flexlink.orchestrator.sweep import plan_sweep, run_sweep
+    from flexlink.orchestrator.sweep import MAX_POINTS, SweepStopped, plan_sweep, run_sweep
+    from flexlink.orchestrator.sweep.engine import CLUSTER_TIMEOUT, CONNECT_TIMEOUT
 
-    assert set(scenario) == set(SCENARIO_PARAMETERS)
     problems: list[str] = []
+    if max_points is not None and max_points < 1:
+        problems.append(f"--max-points {max_points}: must be at least 1")
+    bound = MAX_POINTS if max_points is None or max_points < 1 else max_points
     try:
-        spec, found = _spec_from(ctx, scenario, grid, samples, seed)
+        spec, found = _spec_from(ctx, scenario, grid, samples, seed, bound)
     except ConfigError as exc:
         fail(str(exc))
     problems += found
@@ -136,12 +158,21 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
                         "cluster's own workers run the points: give one of them")
     if scheduler is not None and not scheduler.strip():
         problems.append("--scheduler '': give the scheduler's address (tcp://host:8786)")
+    if connect_timeout is not None and scheduler is None:
+        problems.append("--connect-timeout bounds reaching --scheduler: it needs --scheduler")
+    timeouts = {}
+    for option, value, default in (("--connect-timeout", connect_timeout, CONNECT_TIMEOUT),
+                                   ("--cluster-timeout", cluster_timeout, CLUSTER_TIMEOUT)):
+        if value is not None and not (math.isfinite(value) and 0 < value <= 86400):
+            problems.append(f"{option} {value!r}: must be a number of seconds in (0, 86400]")
+        timeouts[option] = default if value is None else value
     if max_output is not None and not keep_runs:
         problems.append("--max-output bounds the kept run folders: it needs --keep-runs")
     limit = MAX_OUTPUT if max_output is None else max_output
     if not (math.isfinite(limit) and limit > 0):
         problems.append(f"--max-output {max_output!r}: must be a positive number of bytes")
-    problems = spec.problems(require_axes=not found) + spec.base.problems() + problems
+    problems = (spec.problems(require_axes=not found, max_points=bound) + spec.base.problems()
+                + problems)
     if not dry_run:
         try:
             RunFolder(out_dir)  # refused before anything is planned or run
@@ -149,8 +180,14 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
             problems.append(str(exc))
     if problems:
         fail(str(ConfigError(problems)) if len(problems) > 1 else problems[0])
+    if spec.count() >= _ANNOUNCED_POINTS:
+        click.echo(f"checking {spec.count():,} points before anything runs", err=True)
     try:
-        plan = plan_sweep(spec)
+        plan = plan_sweep(spec, stop=stop_request, max_points=bound)
+    except SweepStopped as stopped:
+        click.echo(f"{stop_request.name} while checking the points ({stopped.checked:,} of "
+                   f"{spec.count():,} checked): nothing was run or written", err=True)
+        return exit_code_for(stopped.signum)
     except ConfigError as exc:
         fail(str(exc))
     except UnusableEnvironmentError as exc:
@@ -166,6 +203,8 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
         from flexlink.orchestrator.sweep.plan import describe_point
 
         for task in plan.tasks:
+            if stop_request:
+                return exit_code_for(stop_request.signum)
             click.echo(f"{task.index}: {describe_point(task.values)} ({task.points:,} "
                        "communication points)")
         click.echo(f"{len(plan.tasks)} points checked; nothing run")
@@ -177,7 +216,8 @@ def _sweep(ctx, grid, samples, seed, workers, scheduler, out_dir, resume, keep_r
     try:
         result = run_sweep(plan, out=out_dir, workers=workers, scheduler=scheduler,
                            resume=resume, keep_runs=keep_runs, stop=stop_request,
-                           progress=sys.stderr)
+                           progress=sys.stderr, connect_timeout=timeouts["--connect-timeout"],
+                           cluster_timeout=timeouts["--cluster-timeout"])
     except ConfigError as exc:
         fail(f"{exc}; {out_dir} is unchanged")
     except OSError as exc:

@@ -22,6 +22,7 @@ import pytest
 from click.testing import CliRunner
 
 from flexlink.cli import main
+from tests.orchestrator.listeners import closed_port, dask_processes, http_server, listener
 
 FLEXLINK = [sys.executable, "-m", "flexlink"]
 #: 6 points: both plants x three switching gains; F3 = 1e4 drives the observer out of its
@@ -252,3 +253,168 @@ def test_ctrl_c_stops_cleanly_with_the_rows_so_far_and_resume_finishes(fmu_cache
     record = json.loads((out / "sweep.json").read_text())
     assert record["totals"]["resumed"] == len(rows) and record["totals"]["run"] == 6 - len(rows)
     assert [r["point"] for r in _rows(out)] == [str(i) for i in range(6)]
+
+
+def _line_within(stream, seconds: float) -> str:
+    """The next line of ``stream``, or ``""`` if none comes within ``seconds``."""
+    import queue
+    import threading
+
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: lines.put(stream.readline()), daemon=True).start()
+    try:
+        return lines.get(timeout=seconds)
+    except queue.Empty:
+        return ""
+
+
+def _limited_memory():
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (2 * 2**30, 2 * 2**30))
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--grid", "plant.payload_mass=1:2:3", "--samples", str(10**12)],
+     "--samples 1000000000000: draws 1,000,000,000,000 points, above the bound of 100,000 "
+     "(--max-points 1000000000000 raises it"),
+    (["--grid", "plant.payload_mass=1:2:1000", "--grid", "controller.F3=1:2:1000"],
+     "makes 1,000,000 points, above the bound of 100,000 (--max-points 1000000 raises it"),
+    (["--grid", "plant.payload_mass=1:2:3", "--max-points", "0"],
+     "--max-points 0: must be at least 1"),
+])
+def test_a_sweep_above_the_point_bound_is_refused_at_once(fmu_cache, tmp_path, args, fragment):
+    """Refused before a point is drawn: in the time of the start-up, within 2 GB of address
+    space (today's check ran for minutes and to gigabytes)."""
+    out = tmp_path / "big"
+    started = time.perf_counter()
+    proc = subprocess.run([*FLEXLINK, "sweep", *args, "--out", str(out), "--dry-run"],
+                          capture_output=True, text=True, env=_env(fmu_cache), timeout=60,
+                          preexec_fn=_limited_memory)
+    assert proc.returncode == 2, proc.stderr
+    assert fragment in proc.stderr
+    assert time.perf_counter() - started < 30
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_points_are_checked_stops_at_once_writing_nothing(
+        all_fmus, fmu_cache, tmp_path, signum):
+    out = tmp_path / "planned"
+    proc = subprocess.Popen([*FLEXLINK, "sweep", "--stop", "0.1", "--grid",
+                             "plant.payload_mass=1:2:30000", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_env(fmu_cache))
+    try:
+        first = _line_within(proc.stderr, 60)  # said before the first point is checked
+        assert first == "checking 30,000 points before anything runs\n"
+        time.sleep(1.0)  # well into the checks (about 15 s of them)
+        assert proc.poll() is None
+        proc.send_signal(signum)
+        sent = time.perf_counter()
+        code = proc.wait(timeout=10)
+        seconds = time.perf_counter() - sent
+        stderr = proc.stderr.read()
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert code == 128 + signum, stderr
+    assert seconds < 1.0, seconds
+    assert f"{signal.Signals(signum).name} while checking the points (" in stderr
+    assert "of 30,000 checked): nothing was run or written" in stderr
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------ --scheduler
+_POINTS = ["--stop", "0.1", "--grid", "plant.payload_mass=3,4"]
+
+
+def _scheduler_sweep(fmu_cache, out, address, *args, timeout=120):
+    started = time.perf_counter()
+    proc = subprocess.run([*FLEXLINK, "sweep", *_POINTS, "--out", str(out), "--scheduler",
+                           address, *args], capture_output=True, text=True,
+                          env=_env(fmu_cache), timeout=timeout)
+    return proc, time.perf_counter() - started
+
+
+@pytest.mark.parametrize("kind, fragment", [
+    ("closed", "nothing listens there (connection refused)"),
+    ("silent", "accepted the connection but sent no Dask handshake within 1 s "
+               "(--connect-timeout): not a Dask scheduler, or a frozen one"),
+    ("junk", "what answers there is not a Dask scheduler"),
+    ("http", "what answers there is not a Dask scheduler"),
+])
+def test_an_address_without_a_dask_scheduler_is_exit_2_naming_it(all_fmus, fmu_cache, tmp_path,
+                                                                   kind, fragment):
+    """Before: a closed port cost Dask's 10 s of retries, a silent listener hung, an HTTP
+    port was 'unexpected error (MemoryError: Unable to allocate 3.07 EiB)'."""
+    out = tmp_path / "sweep"
+    if kind == "closed":
+        proc, seconds = _scheduler_sweep(fmu_cache, out, closed_port())
+    elif kind == "http":
+        with http_server() as address:
+            proc, seconds = _scheduler_sweep(fmu_cache, out, address)
+    else:
+        answer = None if kind == "silent" else b"HTTP/1.1 400 Bad Request\r\n\r\n"
+        with listener(answer) as (address, _):
+            proc, seconds = _scheduler_sweep(fmu_cache, out, address, "--connect-timeout", "1")
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith("Error: --scheduler tcp://127.0.0.1:")
+    assert fragment in proc.stderr and f"; {out} is unchanged" in proc.stderr
+    assert seconds < 60, seconds  # the silent listener hung (the bounds: test_sweep_cluster)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_connecting_ends_the_sweep_at_once(all_fmus, fmu_cache, tmp_path,
+                                                         signum):
+    with listener(None) as (address, accepted):
+        proc = subprocess.Popen([*FLEXLINK, "sweep", *_POINTS, "--out", str(tmp_path / "s"),
+                                 "--scheduler", address, "--connect-timeout", "300"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=_env(fmu_cache))
+        try:
+            deadline = time.monotonic() + 60
+            while not accepted:  # the sweep is connecting
+                assert time.monotonic() < deadline and proc.poll() is None
+                time.sleep(0.02)
+            proc.send_signal(signum)
+            sent = time.perf_counter()
+            code = proc.wait(timeout=10)
+            seconds = time.perf_counter() - sent
+            stderr = proc.stderr.read()
+        finally:
+            proc.kill()
+            proc.communicate()
+    assert code == 128 + signum, stderr
+    assert seconds < 1.0, seconds
+    assert "Traceback" not in stderr
+
+
+def test_a_scheduler_without_workers_is_said_even_with_json(all_fmus, fmu_cache, tmp_path):
+    out = tmp_path / "idle"
+    with dask_processes(tmp_path, None, _env(fmu_cache)) as (address, _):
+        proc, seconds = _scheduler_sweep(fmu_cache, out, address, "--cluster-timeout", "1",
+                                         "--json")
+    assert proc.returncode == 1, proc.stderr
+    assert f"waiting for workers on {address} (up to 1 s: --cluster-timeout)" in proc.stderr
+    record = json.loads(proc.stdout)
+    assert record["totals"]["error"] == 2 and record["status"] == "complete"
+    assert [r["error"] for r in _rows(out)] == [
+        f"no worker on the cluster at {address} for 1 s (--cluster-timeout): its workers "
+        "were lost or never came"] * 2
+
+
+def test_the_new_bounds_options_are_checked_with_the_others(fmu_cache, tmp_path, monkeypatch):
+    monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
+    result = CliRunner().invoke(main, [
+        "sweep", "--grid", "plant.payload_mass=1,2", "--connect-timeout", "nan",
+        "--cluster-timeout", "0", "--max-points", "-3", "--out", str(tmp_path / "s")])
+    assert result.exit_code == 2
+    for fragment in ("--max-points -3: must be at least 1",
+                     "--connect-timeout bounds reaching --scheduler: it needs --scheduler",
+                     "--connect-timeout nan: must be a number of seconds in (0, 86400]",
+                     "--cluster-timeout 0.0: must be a number of seconds in (0, 86400]",
+                     "4 problems"):
+        assert fragment in result.output
+    assert not (tmp_path / "s").exists()
