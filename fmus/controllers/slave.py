@@ -75,6 +75,22 @@ def _common_parameters(F3: float) -> tuple[Variable, ...]:
                  min=0.0),
         Variable("t_on", "parameter", 0.02, "Activation time: the torque is 0 before it", "s",
                  min=0.0),
+        Variable("coupling_scale", "parameter", 1.0,
+                 "Factor on the nominal drift ghat_r1 in the equivalent control (1: the "
+                 "paper's eq. 10)", None, min=0.0),
+        Variable("modal_damping", "parameter", 0.0,
+                 "Hub-acceleration term per unit q1_dot added to the equivalent control's "
+                 "model drift [rad/s2 per m/s] (0: the paper's)", None),
+        Variable("hub_damping", "parameter", 0.0,
+                 "Added to lambda on the hub-rate error in the equivalent control (0: the "
+                 "paper's)", "1/s", min=0.0),
+        Variable("rigid_feedforward", "parameter", 0.0,
+                 "Factor on the feedforward (J0 - 1/b1) thetaddot_r along the approach "
+                 "reference (0: the paper's)", None),
+        Variable("approach_time", "parameter", 0.0,
+                 "0: the set-point theta_d from the switch-on (the paper's); > 0: a "
+                 "minimum-jerk reference from the angle at the switch-on to theta_d in this "
+                 "time", "s", min=0.0),
         Variable("predict_steps", "parameter", 0,
                  "0: the law at the inputs; 1: at the state doStep predicts one step ahead "
                  "(one-mode nominal model, ZOH, the torque held) for masters that delay the "
@@ -180,6 +196,9 @@ class _ControllerSlave(TableSlave):
             theta_d=float(self.theta_d), lam=float(getattr(self, "lambda")),
             eta=float(getattr(self, "eta", 0.0)) if "eta" in self._layout.parameters else 0.0,
             F3=float(self.F3), t_on=float(self.t_on),
+            coupling_scale=float(self.coupling_scale), modal_damping=float(self.modal_damping),
+            approach_time=float(self.approach_time), hub_damping=float(self.hub_damping),
+            rigid_feedforward=float(self.rigid_feedforward),
         )
 
     def _make_core(self) -> SlidingModeCore:

@@ -56,6 +56,7 @@ __all__ = [
     "SlidingModeCore",
     "sat",
     "sliding_variable",
+    "approach_reference",
     "normalised_error",
     "equivalent_torque",
     "boundary_layer_rate",
@@ -96,20 +97,52 @@ def sliding_variable(theta: float, theta_dot: float, theta_d: float, lam: float)
     return e, theta_dot, theta_dot + lam * e
 
 
+def approach_reference(elapsed: float, start: float, target: float,
+                       duration: float) -> tuple[float, float, float]:
+    """The approach profile: ``(theta_r, thetadot_r, thetaddot_r)`` at ``elapsed`` seconds.
+
+    A minimum-jerk move from ``start`` to ``target`` over ``duration`` [s]:
+    ``theta_r = start + (target - start) p(u)``, ``p(u) = 10 u^3 - 15 u^4 + 6 u^5``,
+    ``u = elapsed / duration`` clipped to ``[0, 1]``; rate and acceleration are zero
+    at both ends, so the arm arrives without the braking that excites the link.
+    """
+    u = elapsed / duration
+    if u <= 0.0:
+        return start, 0.0, 0.0
+    if u >= 1.0:
+        return target, 0.0, 0.0
+    span = target - start
+    u2 = u * u
+    p = u2 * u * (10.0 + u * (-15.0 + 6.0 * u))
+    dp = 30.0 * u2 * (1.0 - u) * (1.0 - u)
+    ddp = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+    return start + span * p, span * dp / duration, span * ddp / (duration * duration)
+
+
 def normalised_error(theta: float, theta_d: float) -> float:
     """``e_n = (theta_d - theta) / theta_d``, the eta-FIS input (theta_d != 0)."""
     return (theta_d - theta) / theta_d
 
 
 def equivalent_torque(x, theta_d: float, lam: float, design: DesignModel,
-                      b1: float | None = None) -> float:
+                      b1: float | None = None, coupling_scale: float = 1.0,
+                      modal_damping: float = 0.0, rate_d: float = 0.0,
+                      acceleration_d: float = 0.0, hub_damping: float = 0.0) -> float:
     """Equivalent control of eq. 14, ``b1^-1 (-ghat_r1 + xdd_d - lambda edot)``, xdd_d = 0.
 
-    ``b1``: ``design.b1(q)`` if the caller has it already.
+    The model term is ``coupling_scale ghat_r1 + modal_damping qdot``: the paper's
+    (eq. 10) with ``coupling_scale = 1``, ``modal_damping = 0``; a robust design
+    scales the elastic coupling down (a link softer than the model then cannot turn
+    the cancellation into positive feedback) and damps the mode through ``qdot``
+    (see :mod:`flexlink.designs`). ``rate_d``, ``acceleration_d``: the reference's
+    rate and acceleration (0 for a set-point). ``hub_damping`` [1/s] adds to lambda
+    on the rate error (0: the paper's). ``b1``: ``design.b1(q)`` if the caller has it
+    already.
     """
     theta, q, theta_dot, q_dot = x
-    g = design.g_hat_r1(theta, q, theta_dot, q_dot)
-    return (-g - lam * theta_dot) / (design.b1(q) if b1 is None else b1)
+    g = coupling_scale * design.g_hat_r1(theta, q, theta_dot, q_dot) + modal_damping * q_dot
+    return ((-g + acceleration_d - (lam + hub_damping) * (theta_dot - rate_d))
+            / (design.b1(q) if b1 is None else b1))
 
 
 def boundary_layer_rate(phi: float, k: float, lam: float) -> float:
@@ -161,6 +194,24 @@ class SmcParameters:
         Bound on ``|g_r1 - ghat_r1|`` [rad/s^2] (eq. 11).
     t_on : float
         Activation time [s]; the torque is 0 before it.
+    coupling_scale : float
+        Factor on the nominal drift ``ghat_r1`` in the equivalent control (1: the
+        paper's); >= 0.
+    modal_damping : float
+        Hub-acceleration term per unit ``qdot`` added to the model drift
+        [rad/(s^2 m/s)] (0: the paper's).
+    hub_damping : float
+        Added to lambda on the hub-rate error in the equivalent control [1/s]
+        (0: the paper's); >= 0.
+    rigid_feedforward : float
+        Factor on the feedforward torque ``(J0 - 1/b1(0)) thetaddot_r`` that moves
+        the link with the hub along the approach reference (``J0``: the design
+        model's rigid inertia; 0: the paper's, whose full cancellation of the
+        coupling supplies it); the robust design gives ``1 - coupling_scale``.
+    approach_time : float
+        0 (the paper's): the set-point ``theta_d`` is the reference from the
+        switch-on. > 0: the reference moves from the hub angle at the switch-on to
+        ``theta_d`` along :func:`approach_reference` in this many seconds.
     """
 
     theta_d: float = math.pi / 2
@@ -168,10 +219,25 @@ class SmcParameters:
     eta: float = 11.0
     F3: float = 12.5
     t_on: float = 0.02
+    coupling_scale: float = 1.0
+    modal_damping: float = 0.0
+    approach_time: float = 0.0
+    hub_damping: float = 0.0
+    rigid_feedforward: float = 0.0
 
     def validate(self) -> None:
         """Raise ValueError naming every bad parameter."""
         problems = []
+        if not self.coupling_scale >= 0.0:
+            problems.append(f"coupling_scale = {self.coupling_scale!r}: must be >= 0")
+        if not (math.isfinite(self.approach_time) and self.approach_time >= 0.0):
+            problems.append(f"approach_time = {self.approach_time!r}: must be finite and >= 0")
+        if not (math.isfinite(self.hub_damping) and self.hub_damping >= 0.0):
+            problems.append(f"hub_damping = {self.hub_damping!r}: must be finite and >= 0")
+        if not math.isfinite(self.rigid_feedforward):
+            problems.append(f"rigid_feedforward = {self.rigid_feedforward!r}: must be finite")
+        if not math.isfinite(self.modal_damping):
+            problems.append(f"modal_damping = {self.modal_damping!r}: must be finite")
         for name in ("theta_d", "lam", "eta", "F3", "t_on"):
             value = getattr(self, name)
             if not math.isfinite(value):
@@ -271,6 +337,10 @@ class SlidingModeCore:
         self.phi = self.k_of(params.theta_d) / params.lam
         self.w = 0.0
         self.s0: float | None = None
+        #: The hub angle at the switch-on, where the approach reference starts.
+        self.theta_start: float | None = None
+        #: ``J0 - 1/b1(0)``: the rigid inertia of the link beyond the hub's own.
+        self._link_inertia = self.design.link.hub_inertia - 1.0 / self.design.b1(0.0)
         self.predict_steps = predict_steps
         self.predictor = ZohPredictor(self.design) if predict_steps else None
         #: The state predicted for the current sample (``predict_steps = 1``, after a step).
@@ -293,7 +363,16 @@ class SlidingModeCore:
         """
         p = self.params
         theta, q, theta_dot, q_dot = x
-        e, edot, s = sliding_variable(theta, theta_dot, p.theta_d, p.lam)
+        active = t >= p.t_on - _TIME_TOL
+        if p.approach_time > 0.0:
+            start = theta if self.theta_start is None else self.theta_start
+            ref, ref_rate, ref_acc = approach_reference(t - p.t_on, start, p.theta_d,
+                                                        p.approach_time)
+            e, edot = theta - ref, theta_dot - ref_rate
+            s = edot + p.lam * e
+        else:
+            ref_rate = ref_acc = 0.0
+            e, edot, s = sliding_variable(theta, theta_dot, p.theta_d, p.lam)
         eta = self.eta_of(theta)
         k = eta + p.F3
         phi = self.phi
@@ -301,7 +380,6 @@ class SlidingModeCore:
         s0 = s if self.s0 is None else self.s0
         s_n = (s0 - s) / s0 if s0 != 0.0 else 0.0
         alpha = self.alpha_fis(s_n) if self.alpha_fis is not None else 0.0
-        active = t >= p.t_on - _TIME_TOL
         v2_on = (
             self.v2.enabled and active and v2_window_active(s_n, self.v2.window)
             and abs(s) * e * e > 1e-300
@@ -314,7 +392,10 @@ class SlidingModeCore:
             kbar = k - phi_dot
         if active:
             b1 = self.design.b1(q)
-            tau = (equivalent_torque(x, p.theta_d, p.lam, self.design, b1)
+            tau = (equivalent_torque(x, p.theta_d, p.lam, self.design, b1,
+                                     p.coupling_scale, p.modal_damping, ref_rate, ref_acc,
+                                     p.hub_damping)
+                   + self._link_inertia * p.rigid_feedforward * ref_acc
                    - kbar * sat(s / phi) / b1)
         else:
             tau = 0.0
@@ -342,6 +423,9 @@ class SlidingModeCore:
         states (a caller that already has it saves an evaluation). Returns the
         outputs at ``t`` (before the update).
         """
+        if self.theta_start is None and t >= self.params.t_on - _TIME_TOL:
+            self.theta_start = self.law_state(x)[0]
+            out = None
         if self.s0 is None:
             z = self.law_state(x)
             self.s0 = z[2] + self.params.lam * (z[0] - self.params.theta_d)
