@@ -153,6 +153,9 @@ class LoopDesign:
         The controllers' one-step prediction (the FMU parameter of that name).
     lam : float
         Sliding-surface slope lambda [1/s].
+    coupling_scale, modal_damping, hub_damping : float
+        The controllers' parameters of those names (the equivalent control's
+        model terms; the paper's 1, 0, 0 by default).
     """
 
     step: float
@@ -162,6 +165,9 @@ class LoopDesign:
     prediction_estimator: bool = False
     predict_steps: int = 0
     lam: float = 40.0
+    coupling_scale: float = 1.0
+    modal_damping: float = 0.0
+    hub_damping: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -192,8 +198,9 @@ class LoopDesign:
             :class:`flexlink.orchestrator.parameter_sets.ParameterSet`): the
             observer's ``flex_pole_re``, ``flex_pole_im``, ``rigid_pole_1``,
             ``rigid_pole_2``, ``prediction_estimator``; the controller's
-            ``lambda`` and ``predict_steps``. Other parameters do not enter the
-            linear loop.
+            ``lambda``, ``predict_steps``, ``coupling_scale``, ``modal_damping``
+            and ``hub_damping``. Other parameters do not enter the linear loop
+            (the approach reference and the feedforward are inputs to it).
         """
         parameters = parameters or {}
         observer = dict(parameters.get("observer", {}))
@@ -208,7 +215,10 @@ class LoopDesign:
                    observer_poles=poles,
                    prediction_estimator=bool(observer.get("prediction_estimator", False)),
                    predict_steps=int(controller.get("predict_steps", 0)),
-                   lam=float(controller.get("lambda", 40.0)))
+                   lam=float(controller.get("lambda", 40.0)),
+                   coupling_scale=float(controller.get("coupling_scale", 1.0)),
+                   modal_damping=float(controller.get("modal_damping", 0.0)),
+                   hub_damping=float(controller.get("hub_damping", 0.0)))
 
 
 @dataclass(frozen=True)
@@ -274,13 +284,16 @@ class LoopAnalysis:
 
 
 def law_gain(lam: float = 40.0, phase: str = "boundary-layer",
-             design: DesignModel | None = None) -> np.ndarray:
+             design: DesignModel | None = None, coupling_scale: float = 1.0,
+             modal_damping: float = 0.0, hub_damping: float = 0.0) -> np.ndarray:
     """``K`` of the sliding-mode law linearised at the set-point, in one of its phases.
 
     ``tau = K [theta - theta_d, q1, theta_dot, q1_dot]`` with ``K = -(A_3 +
     [lambda^2, 0, 2 lambda, 0]) / b1(0)`` inside the boundary layer and ``K = -(A_3 +
     [0, 0, lambda, 0]) / b1(0)`` in the reaching phase (the equivalent control alone),
-    ``A_3`` the hub-acceleration row of :func:`flexlink.nominal.linearise`.
+    ``A_3`` the hub-acceleration row of :func:`flexlink.nominal.linearise`, scaled by
+    ``coupling_scale``, with ``modal_damping`` added on ``q1_dot`` and ``hub_damping``
+    on ``theta_dot`` (the controllers' parameters of those names).
     """
     if phase not in PHASES:
         raise ValueError(f"phase = {phase!r}: allowed: {', '.join(PHASES)}")
@@ -288,7 +301,8 @@ def law_gain(lam: float = 40.0, phase: str = "boundary-layer",
     a, _ = linearise(design)
     surface = [lam * lam, 0.0, 2.0 * lam, 0.0] if phase == "boundary-layer" else \
         [0.0, 0.0, lam, 0.0]
-    return -(a[2] + np.array(surface)) / design.b1(0.0)
+    model = coupling_scale * a[2] + np.array([0.0, 0.0, hub_damping, modal_damping])
+    return -(model + np.array(surface)) / design.b1(0.0)
 
 
 @lru_cache(maxsize=4)
@@ -308,10 +322,17 @@ def _design_zoh(h: float) -> tuple[np.ndarray, np.ndarray]:
     return ad, bd
 
 
-@lru_cache(maxsize=16)
-def plant_block(plant_modes: int, h: float) -> Block:
-    """The link linearised at rest, ZOH at ``h``; outputs ``theta, q1, theta_dot, q1_dot``."""
-    link = _link(plant_modes)
+@lru_cache(maxsize=64)
+def plant_block(plant_modes: int, h: float, youngs_modulus: float | None = None,
+                payload_mass: float | None = None) -> Block:
+    """The link linearised at rest, ZOH at ``h``; outputs ``theta, q1, theta_dot, q1_dot``.
+
+    ``youngs_modulus`` [Pa], ``payload_mass`` [kg]: the plant's, if not the nominal.
+    """
+    changes = {k: v for k, v in (("youngs_modulus", youngs_modulus),
+                                  ("payload_mass", payload_mass)) if v is not None}
+    link = LinkModel(LinkParameters(n_modes=plant_modes, **changes)) if changes \
+        else _link(plant_modes)
     a, b = link.linear_system()
     ad, bd = zoh(a, b, h)
     n = link.n_coordinates
@@ -342,9 +363,10 @@ def observer_block(h: float, poles: Sequence[complex] = DEFAULT_POLES,
 
 
 def controller_block(h: float, lam: float = 40.0, predict_steps: int = 0,
-                     phase: str = "boundary-layer") -> Block:
+                     phase: str = "boundary-layer", coupling_scale: float = 1.0,
+                     modal_damping: float = 0.0, hub_damping: float = 0.0) -> Block:
     """The law in ``phase``; inputs the four states, output ``tau``."""
-    gain = law_gain(lam, phase)[None, :]
+    gain = law_gain(lam, phase, None, coupling_scale, modal_damping, hub_damping)[None, :]
     inputs, outputs = ("theta", "q1", "theta_dot", "q1_dot"), ("tau",)
     if predict_steps == 0:
         return Block(np.zeros((0, 0)), np.zeros((0, 4)), np.zeros((1, 0)), gain, inputs,
@@ -353,24 +375,31 @@ def controller_block(h: float, lam: float = 40.0, predict_steps: int = 0,
     return Block(np.outer(bd, gain), ad, gain, np.zeros((1, 4)), inputs, outputs)
 
 
-def _wiring(design: LoopDesign, phase: str):
+def _wiring(design: LoopDesign, phase: str, plant: Mapping[str, float] | None = None):
     spec = preset("csmc", design.states, design.plant_modes, step=design.step,
                   stop=max(design.step, 1.0))
+    plant = plant or {}
     blocks = {
-        "plant": plant_block(design.plant_modes, design.step),
+        "plant": plant_block(design.plant_modes, design.step, plant.get("youngs_modulus"),
+                             plant.get("payload_mass")),
         "observer": observer_block(design.step, design.observer_poles,
                                    design.prediction_estimator),
-        "controller": controller_block(design.step, design.lam, design.predict_steps, phase),
+        "controller": controller_block(design.step, design.lam, design.predict_steps, phase,
+                                       design.coupling_scale, design.modal_damping,
+                                       design.hub_damping),
     }
     return blocks, spec.connections
 
 
 def closed_loop_matrix(design: LoopDesign, master: str,
-                       phase: str = "boundary-layer") -> np.ndarray:
-    """The closed loop's state matrix per sample on ``master`` (see the module notes)."""
+                       phase: str = "boundary-layer",
+                       plant: Mapping[str, float] | None = None) -> np.ndarray:
+    """The closed loop's state matrix per sample on ``master`` (see the module notes);
+    ``plant``: ``youngs_modulus`` and/or ``payload_mass`` of the plant, if not the
+    nominal ones (the controller and observer keep their design model)."""
     if master not in MASTERS:
         raise ValueError(f"master = {master!r}: allowed: {', '.join(MASTERS)}")
-    blocks, connections = _wiring(design, phase)
+    blocks, connections = _wiring(design, phase, plant)
     names = list(blocks)
     y_at, u_at, ny, nu = {}, {}, 0, 0
     for name in names:
@@ -398,7 +427,8 @@ def _mode(z: complex, h: float) -> Mode:
     return Mode(complex(z), complex(s.real, abs(s.imag)))
 
 
-def analyse(design: LoopDesign, master: str, phase: str = "boundary-layer") -> LoopAnalysis:
+def analyse(design: LoopDesign, master: str, phase: str = "boundary-layer",
+            plant: Mapping[str, float] | None = None) -> LoopAnalysis:
     """Eigenvalues, spectral radius and the two modes of interest of one loop.
 
     Parameters
@@ -409,6 +439,9 @@ def analyse(design: LoopDesign, master: str, phase: str = "boundary-layer") -> L
         The schedule.
     phase : {"boundary-layer", "reaching"}
         The phase of the law (see the module notes).
+    plant : mapping, optional
+        ``youngs_modulus`` [Pa] and/or ``payload_mass`` [kg] of the plant when not
+        the nominal link (see :func:`closed_loop_matrix`).
 
     Returns
     -------
@@ -420,7 +453,7 @@ def analyse(design: LoopDesign, master: str, phase: str = "boundary-layer") -> L
     >>> unbound.stable, round(unbound.second_elastic_mode.damping, 3)
     (False, -0.081)
     """
-    z = np.linalg.eigvals(closed_loop_matrix(design, master, phase))
+    z = np.linalg.eigvals(closed_loop_matrix(design, master, phase, plant))
     if phase == "reaching":  # the rigid-body angle: exactly 1 up to rounding
         z = np.delete(z, int(np.argmin(np.abs(z - 1.0))))
     h = design.step

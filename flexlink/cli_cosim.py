@@ -185,7 +185,11 @@ def _print_summary(summary: dict, out_dir: Path, roles: dict) -> None:
         for state, value in errors.items():
             rows.append((f"max |{state} error| (t > 0.1 s)",
                          "n/a" if value is None else f"{value:.3e} {units.get(state, '')}"))
-    rows.append(("status", summary["status"]))
+    status = summary["status"]
+    for name, failure in summary.get("failed_instances", {}).items():
+        status += (f"; {name} failed at t = {failure['time']:g} s (a diagnostic: the loop went "
+                   "on without it)")
+    rows.append(("status", status))
     rows.append(("wall time", _fmt(summary["wall_time"], unit="s", digits=2)))
     width = max(len(r[0]) for r in rows)
     for label, value in rows:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import click
 
+from flexlink.designs import DEFAULT_DESIGN, DESIGNS
 from flexlink.orchestrator.scenario import ScenarioOptions
 from flexlink.orchestrator.schedules import SCHEDULES
 from flexlink.orchestrator.system import (
@@ -26,7 +27,7 @@ __all__ = ["scenario_options", "options_from", "fail", "SCENARIO_PARAMETERS"]
 
 #: The keyword arguments :func:`scenario_options` gives the command.
 SCENARIO_PARAMETERS = ("controller", "states", "plant_modes", "sensor", "step", "stop",
-                       "theta_d", "master", "params", "config")
+                       "theta_d", "master", "params", "config", "design")
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -60,6 +61,10 @@ def scenario_options(command: Callable) -> Callable:
                      default=DEFAULT_SCENARIO.master, show_default=True,
                      help="Master schedule: flexlink's Gauss-Seidel, or the Jacobi schedule of "
                           "most other tools (with its validated parameter set)."),
+        click.option("--design", type=click.Choice(list(DESIGNS)), default=None,
+                     help="The controllers' and observer's constants: 'robust' holds over "
+                          "E 0.8-1.2x and payload 0.25-2x, 'paper' is Chalhoub et al.'s "
+                          f"(default: the --config file's design, else {DEFAULT_DESIGN})."),
         click.option("--param", "params", multiple=True, metavar="INSTANCE.NAME=VALUE",
                      help="Set a parameter of an instance (repeatable)."),
         click.option("--config", "config", type=click.Path(path_type=Path), default=None,
@@ -71,9 +76,9 @@ def scenario_options(command: Callable) -> Callable:
 
 
 def options_from(controller, states, plant_modes, step, stop, theta_d, master, params,
-                 config, sensor=None, **_ignored) -> ScenarioOptions:
+                 config, sensor=None, design=None, **_ignored) -> ScenarioOptions:
     """The parsed click values as :class:`ScenarioOptions`."""
     return ScenarioOptions(controller=controller, states=states,
                            plant_modes=int(plant_modes) if plant_modes else None,
                            sensor=sensor, step=step, stop=stop, theta_d=theta_d,
-                           master=master, params=tuple(params), config=config)
+                           master=master, params=tuple(params), config=config, design=design)

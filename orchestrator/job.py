@@ -6,7 +6,8 @@ the job's folder: ``config.toml`` (the exact system, to repeat the run),
 ``results.csv`` (streamed as the run goes; FMI cross-check layout),
 ``run.rrd`` when Rerun saves to a file, and ``summary.json`` last (the metrics,
 the status ``complete``, ``failed``, ``interrupted`` or ``terminated``, the wall
-time and the error, strict JSON). The CLI writes the folder as a unit
+time and the error, the diagnostic instances that failed while the run went on
+(``failed_instances``: name -> time and error), strict JSON). The CLI writes the folder as a unit
 (:mod:`~flexlink.orchestrator.run_folder`).
 """
 
@@ -180,6 +181,9 @@ def job_summary(sim: CoSimulation, summary_observer: Summary, result: RunResult,
     summary["loop_time"] = result.loop_time
     summary["status"] = result.status
     summary["error"] = str(result.error) if result.error is not None else None
+    summary["failed_instances"] = {
+        name: {"time": exc.time, "error": str(exc)}
+        for name, exc in result.failed_instances.items()}
     summary["signal"] = None if result.stop_signal is None else stop.name if stop else None
     summary["master"] = result.schedule
     summary["theta_d"] = theta_d

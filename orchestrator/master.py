@@ -5,7 +5,15 @@ algorithm + observers: it loads and checks the system, instantiates the FMUs,
 initializes them (FMI 2.0: instantiate, setup experiment, enter initialization
 mode, set parameters, exchange initial values, exit initialization mode), steps
 them on the communication points of a :class:`~flexlink.orchestrator.timegrid.TimeGrid`
-and stops at the stop time, at an FMU failure or when a signal asks it to. What
+and stops at the stop time, at an FMU failure or when a signal asks it to.
+
+A diagnostic never ends the run: an instance whose outputs feed no other instance
+(:attr:`CoSimulation.diagnostics`, e.g. the observer beside a controller on true
+states) that fails while the loop runs is recorded as failed
+(:attr:`RunResult.failed_instances`), its columns are NaN from the failed point
+on, it is neither read, set nor stepped again, and the loop goes on. A failure of
+an instance that feeds another one, or any failure while instantiating and
+initializing, ends the run as before. What
 is exchanged at each point, and in which order, is the schedule's
 (:mod:`~flexlink.orchestrator.schedules`: Gauss-Seidel by default, Jacobi);
 what is done with the results is the observers' (:mod:`~flexlink.orchestrator.observers`:
@@ -23,7 +31,7 @@ from __future__ import annotations
 import signal
 import time as clock
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +41,7 @@ from .errors import FmuCallError
 from .fmi import FmuInstance
 from .observers import Observer, Recorder
 from .pool import InstancePool
-from .schedules import GaussSeidel, Port, Schedule
+from .schedules import FailedPort, GaussSeidel, Port, Schedule
 from .sources import SignalTable
 from .stopping import StopRequest, status_for
 from .system import SystemSpec
@@ -61,6 +69,10 @@ class RunResult:
         default), else ``None``.
     error : FmuCallError or None
         Why the run stopped early, if an FMU failed.
+    failed_instances : dict of str to FmuCallError
+        The diagnostic instances (outputs feeding no other instance) that failed
+        while the run went on, by name, with their failure: their columns are NaN
+        from the point of the failure on.
     stop_signal : int or None
         The signal that stopped the run, if one did.
     schedule : str
@@ -75,6 +87,7 @@ class RunResult:
     startup_time: float = 0.0
     loop_time: float = 0.0
     schedule: str = GaussSeidel.name
+    failed_instances: dict[str, FmuCallError] = field(default_factory=dict)
 
     @property
     def interrupted(self) -> bool:
@@ -155,6 +168,10 @@ class CoSimulation:
                                       if v.causality == "output" and v.type == "Real"]
         self.columns = [f"{n}.{v}" for n in self.order if n not in self.sources
                         for v in self.outputs[n]]
+        fed = {c.source_instance for c in spec.connections}
+        #: Instances whose outputs feed no other instance: a failure of one while the
+        #: loop runs is recorded and the run goes on without it.
+        self.diagnostics = frozenset(n for n in spec.instances if n not in fed)
         self.source_columns = [f"{n}.{v}" for n in self.order if n in self.sources
                                for v in self.outputs[n]]
 
@@ -233,9 +250,42 @@ class CoSimulation:
                 steppers = [participants[name] for name in self.order]
                 last = len(grid) - 1
                 rows = len(rows_buffer)
+                ports = list(schedule.ports)
+
+                def drop(exc: FmuCallError) -> None:
+                    """Go on without a failed diagnostic; re-raise any other failure."""
+                    name = exc.instance
+                    if name not in self.diagnostics or name in result.failed_instances:
+                        raise exc
+                    result.failed_instances[name] = exc
+                    position = self.order.index(name)
+                    ports[position] = FailedPort(ports[position])
+                    schedule.bind(ports)
+                    steppers.remove(participants[name])
+
+                def step_all(t: float, h: float, first: int = 0) -> None:
+                    for i in range(first, len(steppers)):
+                        participant = steppers[i]
+                        try:
+                            participant.step(t, h)
+                        except FmuCallError as exc:
+                            drop(exc)
+                            step_all(t, h, i)  # the failed one is gone: i is the next
+                            return
+
                 for k in range(len(grid)):
                     t = grid.time(k)
-                    schedule.exchange(rows_buffer[k - emitted], t, k)
+                    try:
+                        schedule.exchange(rows_buffer[k - emitted], t, k)
+                    except FmuCallError as exc:
+                        drop(exc)
+                        # again without it: reading and setting the others is repeatable
+                        while True:
+                            try:
+                                schedule.exchange(rows_buffer[k - emitted], t, k)
+                                break
+                            except FmuCallError as again:
+                                drop(again)
                     done = k + 1
                     if done - emitted == rows:
                         hand_over(done)
@@ -244,8 +294,14 @@ class CoSimulation:
                     if stop:
                         break
                     h = grid.step_from(k)
-                    for participant in steppers:
-                        participant.step(t, h)
+                    try:
+                        for participant in steppers:
+                            participant.step(t, h)
+                    except FmuCallError as exc:
+                        failed = steppers.index(participants[exc.instance]) \
+                            if exc.instance in participants else -1
+                        drop(exc)
+                        step_all(t, h, failed)
             except FmuCallError as exc:
                 result.error = exc
             except KeyboardInterrupt:  # a second Ctrl-C outside our handler
@@ -260,7 +316,8 @@ class CoSimulation:
             for name, participant in participants.items():
                 if pool is not None and name not in self.sources:
                     pool.release(participant, self.archives[self.spec.instances[name].fmu],
-                                 reusable=ended_cleanly)
+                                 reusable=ended_cleanly
+                                 and name not in result.failed_instances)
                 else:
                     participant.free()
         result.time = grid.times(0, done)

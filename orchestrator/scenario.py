@@ -75,6 +75,9 @@ class ScenarioOptions:
     extra : tuple of (str, str, object)
         ``(instance, parameter, value)`` set after ``params``: a sweep point's values
         of its ``--grid`` axes (messages name them so).
+    design : str or None
+        ``--design``: the named design (:data:`flexlink.designs.DESIGNS`); ``None``:
+        the ``--config`` file's ``design``, else :data:`flexlink.designs.DEFAULT_DESIGN`.
     """
 
     controller: str | None = None
@@ -89,6 +92,7 @@ class ScenarioOptions:
     config: Path | None = None
     system: Mapping[str, Any] | None = field(default=None, compare=False, repr=False)
     extra: tuple[tuple[str, str, Any], ...] = ()
+    design: str | None = None
 
     def with_values(self, **changes) -> ScenarioOptions:
         """A copy with some options replaced."""
@@ -108,6 +112,13 @@ class ScenarioOptions:
             self.stop if self.stop is not None else DEFAULT_SCENARIO.stop,
             step_name="--step" if self.step is not None else "step",
             stop_name="--stop" if self.stop is not None else "stop")
+
+    def design_problems(self) -> list[str]:
+        from ..designs import DESIGNS
+
+        if self.design is not None and self.design not in DESIGNS:
+            return [f"--design {self.design!r}: allowed: {', '.join(DESIGNS)}"]
+        return []
 
     def set_point_problems(self) -> list[str]:
         theta_d = self.theta_d
@@ -133,7 +144,7 @@ class ScenarioOptions:
     def problems(self) -> list[str]:
         """Every problem the options have on their own (before any system is made)."""
         return self.experiment_problems() + self.set_point_problems() + \
-            self.structure_problems()
+            self.design_problems() + self.structure_problems()
 
     def overrides(self) -> list[tuple[str, str, Any]]:
         """``--param`` parsed, then :attr:`extra` (call after :meth:`problems` is empty)."""
@@ -148,7 +159,9 @@ def build_system(options: ScenarioOptions,
     over its experiment), ``--theta-d`` on every controller, the ``--param``
     overrides and :attr:`~ScenarioOptions.extra`, then the parameter set
     validated for the master at the step (explicit values win) and the
-    observer's ``communication_step``.
+    observer's ``communication_step``, then the named design's parameters
+    (:mod:`flexlink.designs`; explicit values and the set win). A plant outside the
+    design's envelope is warned about.
 
     Parameters
     ----------
@@ -219,6 +232,27 @@ def build_system(options: ScenarioOptions,
         bind_set(spec, roles_of(spec), parameter_set)
     except ConfigError as exc:
         found.extend(exc.problems)
+    from ..designs import (
+        DEFAULT_DESIGN,
+        apply_design,
+        design_named,
+        outside_envelope,
+        parse_envelope,
+    )
+
+    spec.design = options.design or spec.design or DEFAULT_DESIGN
+    design = design_named(spec.design)
+    apply_design(spec, design)
+    if design.envelope is not None and warn is not None:
+        for sentence in outside_envelope(spec, design.envelope):
+            warn(f"{sentence}: the {design.name} design is not made for it")
+        if spec.uncertainty is not None:
+            wanted = parse_envelope(spec.uncertainty)[0]
+            for name, (low, high) in wanted.factors.items():
+                made_low, made_high = design.envelope.factors[name]
+                if low < made_low or high > made_high:
+                    warn(f"uncertainty.{name} = [{low:g}, {high:g}] is wider than the "
+                         f"{design.name} design's envelope [{made_low:g}, {made_high:g}]")
     return spec, found
 
 

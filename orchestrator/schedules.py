@@ -38,7 +38,7 @@ from .errors import FmuCallError
 from .system import SystemSpec
 from .validation import evaluation_order
 
-__all__ = ["Schedule", "GaussSeidel", "Jacobi", "Port", "SCHEDULES", "schedule_named"]
+__all__ = ["Schedule", "GaussSeidel", "Jacobi", "Port", "FailedPort", "SCHEDULES", "schedule_named"]
 
 
 class Port:
@@ -117,6 +117,28 @@ class Port:
 
 def _nothing(_row: np.ndarray) -> None:
     return None
+
+
+class FailedPort(Port):
+    """A failed participant's place: its outputs read as NaN, its inputs are not set.
+
+    The master puts one in place of the port of a diagnostic instance that failed
+    (see :mod:`~flexlink.orchestrator.master`) and binds the schedule again.
+    """
+
+    def __init__(self, port: Port) -> None:
+        self.participant = port.participant
+        self.name = port.name
+        self.outputs = port.outputs
+        self.columns = port.columns
+        self.inputs = port.inputs
+        self.position = port.position
+
+    def read(self, row: np.ndarray, t: float) -> None:
+        row[self.columns] = np.nan
+
+    def writer(self, entries: Sequence[tuple[str, int, int]]) -> Callable[[np.ndarray], None]:
+        return _nothing
 
 
 class Schedule(ABC):

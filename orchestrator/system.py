@@ -18,6 +18,12 @@ scenarios on a one- or two-mode plant) or from a user's TOML file::
     from = "plant.theta"
     to = "controller.theta"
 
+    design = "robust"     # optional: the named design (flexlink.designs), "paper"
+
+    [uncertainty]         # optional: the envelope the design is made for
+    youngs_modulus = [0.8, 1.2]    # factors of the nominal 71.70 GPa
+    payload_mass = [0.25, 2.0]     # factors of the nominal 3.405 kg
+
 :func:`parse_system` turns such a mapping into a :class:`SystemSpec`, reporting
 every structural problem at once; checks against the FMUs' model descriptions
 are in :mod:`flexlink.orchestrator.validation`.
@@ -146,9 +152,21 @@ class SystemSpec:
     connections: list[Connection]
     step: float
     stop: float
+    #: The named design (:data:`flexlink.designs.DESIGNS`); ``None``: not chosen yet.
+    design: str | None = None
+    #: The ``[uncertainty]`` table as given (factors of the nominal values), or ``None``.
+    uncertainty: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The mapping :func:`parse_system` reads (the file layout)."""
+        data = self._layout()
+        if self.design is not None:
+            data["design"] = self.design
+        if self.uncertainty is not None:
+            data["uncertainty"] = {k: list(v) for k, v in self.uncertainty.items()}
+        return data
+
+    def _layout(self) -> dict[str, Any]:
         return {
             "experiment": {"step": self.step, "stop": self.stop},
             "instances": {
@@ -160,8 +178,14 @@ class SystemSpec:
 
     def to_toml(self) -> str:
         """The system as TOML text that :func:`load_system` reads back unchanged."""
-        lines = ["[experiment]", f"step = {_toml_value(self.step)}",
-                 f"stop = {_toml_value(self.stop)}", ""]
+        lines = [f"design = {_toml_value(self.design)}", ""] if self.design is not None else []
+        lines += ["[experiment]", f"step = {_toml_value(self.step)}",
+                  f"stop = {_toml_value(self.stop)}", ""]
+        if self.uncertainty is not None:
+            lines.append("[uncertainty]")
+            lines += [f"{k} = [{', '.join(_toml_value(float(x)) for x in v)}]"
+                      for k, v in self.uncertainty.items()]
+            lines.append("")
         for name, inst in self.instances.items():
             lines += [f"[instances.{name}]", f"fmu = {_toml_value(inst.fmu)}"]
             if inst.parameters:
@@ -216,7 +240,16 @@ def parse_system(data: dict[str, Any]) -> SystemSpec:
     problems: list[str] = []
     if not isinstance(data, dict):
         raise ConfigError(f"the system must be a table, got {type(data).__name__}")
-    _check_keys("system", data, {"experiment", "instances", "connections"}, problems)
+    _check_keys("system", data, {"experiment", "instances", "connections", "design",
+                                 "uncertainty"}, problems)
+    from ..designs import DESIGNS, parse_envelope
+
+    design = data.get("design")
+    if design is not None and design not in DESIGNS:
+        problems.append(f"design = {shown(design)}: allowed: {', '.join(DESIGNS)}")
+    uncertainty = data.get("uncertainty")
+    if uncertainty is not None:
+        problems += parse_envelope(uncertainty)[1]
     experiment = _table("experiment", data.get("experiment", {}), problems, "step, stop")
     _check_keys("experiment", experiment, {"step", "stop"}, problems)
     step = experiment.get("step", DEFAULT_SCENARIO.step)
@@ -275,7 +308,8 @@ def parse_system(data: dict[str, Any]) -> SystemSpec:
             connections.append(Connection(*ends))
     if problems:
         raise ConfigError(problems)
-    return SystemSpec(instances, connections, float(step), float(stop))
+    return SystemSpec(instances, connections, float(step), float(stop), design,
+                      dict(uncertainty) if uncertainty is not None else None)
 
 
 def load_system(path: Path) -> SystemSpec:

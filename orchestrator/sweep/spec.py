@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from ...designs import DESIGNS
 from ..errors import ConfigError, shown
 from ..scenario import ScenarioOptions
 from ..schedules import SCHEDULES
@@ -56,6 +57,7 @@ SCENARIO_AXES: dict[str, tuple | None] = {
     "states": STATE_SOURCES,
     "plant_modes": PLANT_MODES,
     "sensor": SENSORS,
+    "design": tuple(DESIGNS),
 }
 #: The names that only mean something for a preset (a ``--config`` system is wired
 #: and parametrised by its file).
@@ -63,7 +65,7 @@ _PRESET_ONLY = ("controller", "states", "plant_modes", "sensor")
 _PARAMETER_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*\Z")
 #: Keys of a ``[sweep]`` table.
 SWEEP_KEYS = ("controller", "states", "plant_modes", "sensor", "step", "stop", "theta_d",
-              "master", "params", "samples", "seed", "grid")
+              "master", "design", "params", "samples", "seed", "grid")
 _ALLOWED_NAMES = ("INSTANCE.PARAMETER, " + ", ".join(SCENARIO_AXES))
 
 
@@ -371,7 +373,8 @@ class SweepSpec:
             "base": {
                 "controller": base.controller, "states": base.states,
                 "plant_modes": base.plant_modes, "step": base.step, "stop": base.stop,
-                "theta_d": base.theta_d, "master": base.master, "params": list(base.params),
+                "theta_d": base.theta_d, "master": base.master, "design": base.design,
+                "params": list(base.params),
                 "config": str(base.config) if base.config is not None else None,
                 "system": base.system,
             },
@@ -411,6 +414,7 @@ def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
         if key not in SWEEP_KEYS:
             problems.append(f"sweep: unknown key {key!r}; allowed: {', '.join(SWEEP_KEYS)}")
     kinds = {"controller": str, "states": str, "master": str, "plant_modes": int, "sensor": str,
+             "design": str,
              "step": (int, float), "stop": (int, float), "theta_d": (int, float),
              "samples": int, "seed": int}
     values: dict[str, Any] = {}
@@ -424,7 +428,7 @@ def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
                 values[key] = value
     for key, allowed in (("controller", CONTROLLERS), ("states", STATE_SOURCES),
                          ("master", tuple(SCHEDULES)), ("plant_modes", PLANT_MODES),
-                         ("sensor", SENSORS)):
+                         ("sensor", SENSORS), ("design", tuple(DESIGNS))):
         if key in values and values[key] not in allowed:
             problems.append(f"sweep.{key} = {shown(values.pop(key))}: allowed: "
                             f"{', '.join(map(str, allowed))}")
@@ -453,7 +457,7 @@ def sweep_from_table(table: Any, system: Mapping[str, Any] | None = None,
         stop=float(values["stop"]) if "stop" in values else None,
         theta_d=float(values["theta_d"]) if "theta_d" in values else None,
         master=values.get("master", ScenarioOptions.master), params=tuple(texts),
-        config=config, system=system)
+        config=config, system=system, design=values.get("design"))
     return base, axes, values.get("samples"), values.get("seed", 0), problems
 
 

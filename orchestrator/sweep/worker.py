@@ -122,4 +122,6 @@ def run_point(task: PointTask, keep_run: bool = False, reuse: bool = True) -> Po
             job, files = summarise_job(sim, stop=StopRequest(), pool=pool), None
     except Exception as exc:  # noqa: BLE001 - a point's failure is its row, never the sweep's end
         return outcome("error", error=f"{type(exc).__name__}: {exc}")
-    return outcome(job.summary["status"], job.summary, job.summary["error"], files)
+    error = job.summary["error"] or "; ".join(
+        f"diagnostic {failure['error']}" for failure in job.summary["failed_instances"].values())
+    return outcome(job.summary["status"], job.summary, error or None, files)
