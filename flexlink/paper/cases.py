@@ -92,7 +92,8 @@ _AXES = ("plant_modes", "controller", "states")
 
 def sweep_spec(cases: Sequence[Case], step: float = PAPER_STEP, stop: float = PAPER_STOP):
     """The sweep of ``cases``: the product of their plant modes, controllers and state
-    sources (the paper's eight: a full grid), from the paper's initial estimate."""
+    sources (the paper's eight: a full grid), from the paper's initial estimate, with
+    the ``paper`` design."""
     from flexlink.orchestrator.scenario import ScenarioOptions
     from flexlink.orchestrator.sweep import SweepSpec
     from flexlink.orchestrator.sweep.spec import axis_from_value
@@ -101,7 +102,9 @@ def sweep_spec(cases: Sequence[Case], step: float = PAPER_STEP, stop: float = PA
     axes = tuple(axis_from_value(axis, sorted({getattr(c, axis) for c in cases},
                                               key=order[axis].index)) for axis in _AXES)
     params = tuple(f"observer.{name}={value!r}" for name, value in PAPER_INITIAL_ESTIMATE.items())
-    return SweepSpec(ScenarioOptions(step=step, stop=stop, params=params), axes)
+    # The paper's constants, whatever flexlink's default design (flexlink.designs).
+    return SweepSpec(ScenarioOptions(step=step, stop=stop, params=params, design="paper"),
+                     axes)
 
 
 def run_cases(cases: Sequence[Case], sweep_dir: Path, *, scheduler: str | None = None,
