@@ -16,7 +16,8 @@ in a system TOML):
       damping (``hub_damping``);
     - the hub follows a minimum-jerk approach to ``theta_d`` (``approach_time``)
       instead of a step, with the rigid-body feedforward that the scaled-down
-      cancellation no longer supplies (``rigid_feedforward``): the paper's step
+      cancellation no longer supplies (``rigid_feedforward``, sized for the heavier
+      payloads of the envelope): the paper's step
       arrives at full speed and its braking excites the link;
     - ``F3`` (eq. 11's bound on ``|g_r1 - ghat_r1|``) is the mismatch over the
       envelope along that approach, so that the law stays in its boundary layer,
@@ -145,7 +146,9 @@ _ROBUST_LAW = {
     "coupling_scale": 0.518,
     "modal_damping": 385.0,
     "hub_damping": 586.7,
-    "rigid_feedforward": 0.482,  # 1 - coupling_scale
+    # 1 - coupling_scale (0.482) would supply the nominal link's rigid inertia; 0.8 leaves
+    # the heavy corners margin (0.8x E, 2x payload, observer: 0.078 mm at rest, not 0.12)
+    "rigid_feedforward": 0.8,
     "approach_time": 3.15,
     "F3": 60.0,
 }

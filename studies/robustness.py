@@ -1,8 +1,10 @@
 """The robustness map: which points of the envelope hold, per loop, from a sweep folder.
 
 Run: ``python studies/robustness.py SWEEP_DIR [--json]`` (the ``--out`` of
-``flexlink sweep --config studies/robustness.toml``); prints a Markdown table per loop
-(Young's modulus across, payload down) and the counts.
+``flexlink sweep --config studies/robustness.toml``, with the default design, or with
+``--design paper``, or with ``--grid design=paper,robust`` for both side by side); prints
+a Markdown table per loop (Young's modulus across, payload down) and the counts, per
+design when the sweep has a ``design`` axis.
 
 A point *holds* when the run completes, the hub angle settles in the 2 % band around
 theta_d (``settling_time``) and the arm is quiet at rest: rms tip deflection at rest
@@ -98,6 +100,14 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def by_design(rows: list[dict]) -> dict[str, list[dict]]:
+    """The rows per design (a sweep with a ``design`` axis), else all under ``""``."""
+    if rows and "design" in rows[0]:
+        return {d: [r for r in rows if r["design"] == d]
+                for d in sorted({r["design"] for r in rows})}
+    return {"": rows}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -106,8 +116,14 @@ def main() -> None:
     args = parser.parse_args()
     if not (args.folder / "sweep.csv").is_file():
         sys.exit(f"{args.folder}: no sweep.csv (the study's --out)")
-    rows = read_rows(args.folder)
-    print(json.dumps(counts(rows)) if args.json else table(rows))
+    groups = by_design(read_rows(args.folder))
+    if args.json:
+        print(json.dumps({design or "sweep": counts(rows) for design, rows in groups.items()}))
+        return
+    for design, rows in groups.items():
+        if design:
+            print(f"### design {design}\n")
+        print(table(rows) + "\n")
 
 
 if __name__ == "__main__":

@@ -67,10 +67,7 @@ def test_the_robust_design_holds_at_the_envelopes_corners(fmu_cache, monkeypatch
                                   f"plant.payload_mass={p * PAYLOAD0!r}"))
     assert summary["status"] == "complete", summary["error"]
     assert summary["settling_time"] is not None and summary["settling_time"] < 3.0
-    # 0.12 mm at E 0.8x, payload 2x on the observer: the one corner the study marks
-    # as vibrating (see docs/concepts/robustness.md)
-    tip_limit = 1.3e-4 if (corner, states) == ((0.8, 2.0), "observer") else 1e-4
-    assert summary["rms_tip_deflection_at_rest"] < tip_limit
+    assert summary["rms_tip_deflection_at_rest"] < 1e-4
     assert summary["rms_torque_at_rest"] < 5.0
 
 
