@@ -49,9 +49,11 @@ def scenario_summaries(runner, tmp_path_factory):
         for states in ("true", "observer"):
             for modes in ("1", "2"):
                 out = tmp_path_factory.mktemp(f"{controller}-{states}-{modes}")
+                # the paper's constants: the figures below are the paper's
                 result = runner.invoke(main, [
                     "cosim", "run", "--controller", controller, "--states", states,
-                    "--plant-modes", modes, "--rerun", "off", "--json", "--out", str(out)])
+                    "--plant-modes", modes, "--design", "paper", "--rerun", "off", "--json",
+                    "--out", str(out)])
                 assert result.exit_code == 0, result.output
                 summaries[controller, states, int(modes)] = json.loads(result.stdout)
     return summaries
