@@ -131,6 +131,13 @@ class PaperController:
     alpha_args: tuple = (ALPHA_CENTRES, ALPHA_ZERO, ALPHA_LARGE)
     v2: bool = False
     v2_window: int = 1
+    #: The robust design's terms (flexlink.designs), 0 / 1 for the paper's law.
+    coupling_scale: float = 1.0
+    modal_damping: float = 0.0
+    hub_damping: float = 0.0
+    rigid_feedforward: float = 0.0
+    approach_time: float = 0.0
+    start: float | None = None
     phi: float = field(init=False)
     w: float = 0.0
     s0: float | None = None
@@ -146,11 +153,29 @@ class PaperController:
     def k(self, theta: float) -> float:
         return self.eta_at(theta) + self.F3
 
+    def reference(self, t: float, theta: float) -> tuple[float, float, float]:
+        """The approach reference: the quintic with zero rate and acceleration at both
+        ends, as polynomial coefficients in t (numpy), from the angle at the switch-on."""
+        if self.approach_time <= 0.0:
+            return self.theta_d, 0.0, 0.0
+        import numpy as np
+
+        start = theta if self.start is None else self.start
+        big_t = self.approach_time
+        tau = min(max(t - self.t_on, 0.0), big_t)
+        # theta_r(tau) = start + (theta_d - start) (10 (tau/T)^3 - 15 (tau/T)^4 + 6 (tau/T)^5)
+        coeffs = (self.theta_d - start) * np.array([6 / big_t**5, -15 / big_t**4,
+                                                    10 / big_t**3, 0.0, 0.0, 0.0])
+        coeffs[-1] += start
+        return (float(np.polyval(coeffs, tau)), float(np.polyval(np.polyder(coeffs), tau)),
+                float(np.polyval(np.polyder(coeffs, 2), tau)))
+
     def outputs(self, t: float, x) -> dict[str, float]:
         """``tau, s, phi, eta, alpha, w`` at sample time ``t`` (states unchanged)."""
         theta, q, thd, qd = x
-        e = theta - self.theta_d
-        s = thd + self.lam * e
+        ref, ref_d, ref_dd = self.reference(t, theta)
+        e = theta - ref
+        s = thd - ref_d + self.lam * e
         eta = self.eta_at(theta)
         k = eta + self.F3
         phi_dot = k - self.lam * self.phi
@@ -170,13 +195,20 @@ class PaperController:
                 / (1 + self.w * e2)
         tau = 0.0
         if on:
-            tau_eq = (-g_hat_r1(q, thd, qd) - self.lam * thd) / b1(q)
+            drift = self.coupling_scale * g_hat_r1(q, thd, qd) + self.modal_damping * qd
+            tau_eq = (-drift + ref_dd - (self.lam + self.hub_damping) * (thd - ref_d)) / b1(q)
             tau = tau_eq - kbar * sat(s / self.phi) / b1(q)
+            # the link's rigid inertia beyond the hub: J0 - (m J0 - c^2) / m
+            cst = _ONE_MODE.constants
+            m, c = float(cst["Mq"][0, 0]), float(cst["c"][0])
+            tau += self.rigid_feedforward * (c * c / m) * ref_dd
         return {"tau": tau, "s": s, "phi": self.phi, "eta": eta, "alpha": alpha,
                 "w": self.w, "k": k, "w_dot": w_dot}
 
     def advance(self, t: float, h: float, x) -> None:
         """Latch ``s0`` at the first step, then move Phi (exactly) and w (Euler) to ``t + h``."""
+        if self.start is None and t >= self.t_on - 1e-9:
+            self.start = x[0]
         if self.s0 is None:
             self.s0 = x[2] + self.lam * (x[0] - self.theta_d)
         out = self.outputs(t, x)

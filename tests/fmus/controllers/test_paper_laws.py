@@ -117,6 +117,37 @@ def test_each_law_parameter_follows_the_paper(fmus, default_runs, kind, name, va
         assert np.all(tau[:50] == 0.0) and np.all(tau[50:] != 0.0)
 
 
+#: The robust design's terms, each alone, then the whole robust law (flexlink.designs).
+ROBUST_CASES = [("coupling_scale", 0.518), ("modal_damping", 385.0), ("hub_damping", 586.7),
+                ("approach_time", 0.3)]
+
+
+@pytest.mark.parametrize(("kind", "name", "value"), [
+    pytest.param(k, n, v, marks=pytest.mark.covers(f"{MODEL[k]}.{n}={v!r}"), id=f"{k}-{n}")
+    for k in ("csmc", "fsmc") for n, v in ROBUST_CASES])
+def test_each_robust_term_follows_the_transcription(fmus, default_runs, kind, name, value):
+    got = run_fmu(fmus[kind], kind, STEPS, **{name: value})
+    want = run_paper(kind, STEPS, **{name: value})
+    _compare(got, want, kind)
+    assert np.abs(got[:, 0] - default_runs[kind][:, 0]).max() > 1e-3  # the torque changed
+
+
+@pytest.mark.parametrize("kind", [
+    pytest.param(k, marks=pytest.mark.covers(f"{MODEL[k]}.rigid_feedforward=0.8"), id=k)
+    for k in ("csmc", "fsmc")])
+def test_the_robust_law_follows_the_transcription(fmus, kind):
+    """The robust design's law (its rigid feedforward needs the approach reference)."""
+    from flexlink.designs import DESIGNS
+
+    law = dict(DESIGNS["robust"].parameters[kind])
+    lam = law.pop("lambda")
+    got = run_fmu(fmus[kind], kind, STEPS, **{"lambda": lam, **law})
+    want = run_paper(kind, STEPS, lam=lam, **law)
+    _compare(got, want, kind)
+    without = run_fmu(fmus[kind], kind, STEPS, **{"lambda": lam, **law, "rigid_feedforward": 0.0})
+    assert np.abs(got[:, 0] - without[:, 0]).max() > 1e-3
+
+
 # ------------------------------------------------------------------ fuzzy systems
 #: FIS parameters, each moved to a value that keeps the sets valid
 FIS_CASES = {
