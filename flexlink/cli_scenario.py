@@ -12,7 +12,7 @@ from pathlib import Path
 
 import click
 
-from flexlink.designs import DEFAULT_DESIGN, DESIGNS
+from flexlink.designs import DEFAULT_DESIGN, DESIGNS, FALLBACK_DESIGN
 from flexlink.orchestrator.scenario import ScenarioOptions
 from flexlink.orchestrator.schedules import SCHEDULES
 from flexlink.orchestrator.system import (
@@ -64,7 +64,8 @@ def scenario_options(command: Callable) -> Callable:
         click.option("--design", type=click.Choice(list(DESIGNS)), default=None,
                      help="The controllers' and observer's constants: 'robust' holds over "
                           "E 0.8-1.2x and payload 0.25-2x, 'paper' is Chalhoub et al.'s "
-                          f"(default: the --config file's design, else {DEFAULT_DESIGN})."),
+                          f"(default: the --config file's design, else {DEFAULT_DESIGN} on the "
+                          f"gauss-seidel master, {FALLBACK_DESIGN} on jacobi)."),
         click.option("--param", "params", multiple=True, metavar="INSTANCE.NAME=VALUE",
                      help="Set a parameter of an instance (repeatable)."),
         click.option("--config", "config", type=click.Path(path_type=Path), default=None,

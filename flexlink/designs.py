@@ -3,7 +3,8 @@
 Two designs, chosen by name (``--design`` on ``cosim run`` and ``sweep``, ``design =``
 in a system TOML):
 
-``robust`` (the default)
+``robust`` (the default on flexlink's Gauss-Seidel master; the Jacobi master
+    gets ``paper``, the design its validated parameter sets are made for)
     holds over the envelope :data:`DEFAULT_ENVELOPE` (Young's modulus 0.8-1.2x,
     payload 0.25-2x of the nominal link). It keeps the paper's laws (CSMC, FSMC with
     its eta-FIS, the Luenberger current estimator) and changes their constants:
@@ -47,6 +48,7 @@ from typing import Any
 from .physics import LinkParameters
 
 __all__ = ["Envelope", "Design", "DEFAULT_ENVELOPE", "DESIGNS", "DEFAULT_DESIGN",
+           "FALLBACK_DESIGN", "default_design_for",
            "ENVELOPE_PARAMETERS", "parse_envelope", "design_named", "apply_design",
            "outside_envelope", "worst_case_decay"]
 
@@ -131,12 +133,15 @@ class Design:
         ``{FMU key: {parameter: value}}``; keys ``csmc``, ``fsmc``, ``observer``.
     envelope : Envelope
         What the design is made for.
+    masters : tuple of str
+        The master schedules it is validated on (``None``: any).
     """
 
     name: str
     summary: str
     parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     envelope: Envelope | None = None
+    masters: tuple[str, ...] | None = None
 
 
 #: The robust design's law constants, shared by the CSMC and the FSMC (inside the
@@ -160,12 +165,22 @@ DESIGNS: dict[str, Design] = {
         {"csmc": dict(_ROBUST_LAW), "fsmc": dict(_ROBUST_LAW),
          "observer": {"flex_pole_re": -78.0, "flex_pole_im": 386.7, "rigid_pole_1": -52.8,
                       "rigid_pole_2": -60.4}},
-        DEFAULT_ENVELOPE),
+        DEFAULT_ENVELOPE, ("gauss-seidel",)),
     "paper": Design("paper", "the constants of Chalhoub et al. (2006), exact at the nominal "
                              "link only"),
 }
-#: The design a run gets unless it names one.
+#: The design a run gets unless it names one (on a master it is validated on).
 DEFAULT_DESIGN = "robust"
+#: The design a run gets on a master the default design is not validated on: the
+#: Jacobi master's validated parameter sets are made for the paper's constants (the
+#: robust design's gains diverge there within 0.1 s with a step of delay).
+FALLBACK_DESIGN = "paper"
+
+
+def default_design_for(master: str) -> str:
+    """The design a run on ``master`` gets when it names none."""
+    masters = DESIGNS[DEFAULT_DESIGN].masters
+    return DEFAULT_DESIGN if masters is None or master in masters else FALLBACK_DESIGN
 
 
 def design_named(name: str) -> Design:

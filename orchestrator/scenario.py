@@ -233,16 +233,19 @@ def build_system(options: ScenarioOptions,
     except ConfigError as exc:
         found.extend(exc.problems)
     from ..designs import (
-        DEFAULT_DESIGN,
         apply_design,
+        default_design_for,
         design_named,
         outside_envelope,
         parse_envelope,
     )
 
-    spec.design = options.design or spec.design or DEFAULT_DESIGN
+    spec.design = options.design or spec.design or default_design_for(master)
     design = design_named(spec.design)
     apply_design(spec, design)
+    if design.masters is not None and master not in design.masters and warn is not None:
+        warn(f"the {design.name} design is validated on the {', '.join(design.masters)} "
+             f"master only, not on {master}")
     if design.envelope is not None and warn is not None:
         for sentence in outside_envelope(spec, design.envelope):
             warn(f"{sentence}: the {design.name} design is not made for it")

@@ -137,3 +137,18 @@ def test_a_plant_outside_the_envelope_is_warned_about():
         "nominal 3.405): the robust design is not made for it"]
     assert outside_envelope(preset(), DEFAULT_ENVELOPE) == []
     assert math.isclose(DEFAULT_ENVELOPE.bounds("youngs_modulus")[0], 0.8 * E0)
+
+
+def test_the_jacobi_master_gets_the_paper_design_unless_told():
+    """The Jacobi master's validated parameter sets are the paper design's; the robust
+    design there is the user's choice, warned about."""
+    spec, _ = build_system(ScenarioOptions(master="jacobi"))
+    assert spec.design == "paper"
+    assert "coupling_scale" not in spec.instances["controller"].parameters
+    assert spec.instances["controller"].parameters["predict_steps"] == 1  # the set's
+    warnings = []
+    spec, _ = build_system(ScenarioOptions(master="jacobi", design="robust"),
+                           warn=warnings.append)
+    assert spec.design == "robust"
+    assert warnings == ["the robust design is validated on the gauss-seidel master only, "
+                        "not on jacobi"]
