@@ -65,7 +65,7 @@ def scenario_options(command: Callable) -> Callable:
                      help="The controllers' and observer's constants: 'robust' holds over "
                           "E 0.8-1.2x and payload 0.25-2x, 'paper' is Chalhoub et al.'s "
                           f"(default: the --config file's design, else {DEFAULT_DESIGN} on the "
-                          f"gauss-seidel master, {FALLBACK_DESIGN} on jacobi)."),
+                          f"gauss-seidel master at 1 ms, {FALLBACK_DESIGN} elsewhere)."),
         click.option("--param", "params", multiple=True, metavar="INSTANCE.NAME=VALUE",
                      help="Set a parameter of an instance (repeatable)."),
         click.option("--config", "config", type=click.Path(path_type=Path), default=None,

@@ -3,8 +3,9 @@
 Two designs, chosen by name (``--design`` on ``cosim run`` and ``sweep``, ``design =``
 in a system TOML):
 
-``robust`` (the default on flexlink's Gauss-Seidel master; the Jacobi master
-    gets ``paper``, the design its validated parameter sets are made for)
+``robust`` (the default on flexlink's Gauss-Seidel master at the 1 ms step it is
+    made for; elsewhere, e.g. on the Jacobi master, whose validated parameter sets are
+    made for the paper's constants, the default is ``paper``)
     holds over the envelope :data:`DEFAULT_ENVELOPE` (Young's modulus 0.8-1.2x,
     payload 0.25-2x of the nominal link). It keeps the paper's laws (CSMC, FSMC with
     its eta-FIS, the Luenberger current estimator) and changes their constants:
@@ -135,6 +136,8 @@ class Design:
         What the design is made for.
     masters : tuple of str
         The master schedules it is validated on (``None``: any).
+    steps : tuple of float
+        The communication steps [s] it is validated at (``None``: any).
     """
 
     name: str
@@ -142,6 +145,18 @@ class Design:
     parameters: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     envelope: Envelope | None = None
     masters: tuple[str, ...] | None = None
+    steps: tuple[float, ...] | None = None
+
+    def validated_for(self, master: str, step: float) -> bool:
+        """Whether the design is validated on ``master`` at ``step``."""
+        return ((self.masters is None or master in self.masters)
+                and (self.steps is None or any(math.isclose(step, s, rel_tol=1e-9)
+                                               for s in self.steps)))
+
+    def validity(self) -> str:
+        """Where the design is validated, for messages."""
+        return (f"the {', '.join(self.masters or ('any',))} master at "
+                f"{', '.join(f'{s:g} s' for s in self.steps) if self.steps else 'any step'}")
 
 
 #: The robust design's law constants, shared by the CSMC and the FSMC (inside the
@@ -165,22 +180,24 @@ DESIGNS: dict[str, Design] = {
         {"csmc": dict(_ROBUST_LAW), "fsmc": dict(_ROBUST_LAW),
          "observer": {"flex_pole_re": -78.0, "flex_pole_im": 386.7, "rigid_pole_1": -52.8,
                       "rigid_pole_2": -60.4}},
-        DEFAULT_ENVELOPE, ("gauss-seidel",)),
+        DEFAULT_ENVELOPE, ("gauss-seidel",), (1e-3,)),
     "paper": Design("paper", "the constants of Chalhoub et al. (2006), exact at the nominal "
                              "link only"),
 }
 #: The design a run gets unless it names one (on a master it is validated on).
 DEFAULT_DESIGN = "robust"
-#: The design a run gets on a master the default design is not validated on: the
-#: Jacobi master's validated parameter sets are made for the paper's constants (the
-#: robust design's gains diverge there within 0.1 s with a step of delay).
+#: The design a run gets where the default design is not validated: the Jacobi
+#: master's validated parameter sets are made for the paper's constants (the robust
+#: design's gains diverge there within 0.1 s with a step of delay), and the robust
+#: design's margin is made for the 1 ms step (linear loop over the envelope, observer:
+#: 2.9/s at 1 ms, 1.2/s at 1.5 ms, unstable at 0.5, 2 and 5 ms).
 FALLBACK_DESIGN = "paper"
 
 
-def default_design_for(master: str) -> str:
-    """The design a run on ``master`` gets when it names none."""
-    masters = DESIGNS[DEFAULT_DESIGN].masters
-    return DEFAULT_DESIGN if masters is None or master in masters else FALLBACK_DESIGN
+def default_design_for(master: str, step: float) -> str:
+    """The design a run on ``master`` at ``step`` gets when it names none."""
+    return (DEFAULT_DESIGN if DESIGNS[DEFAULT_DESIGN].validated_for(master, step)
+            else FALLBACK_DESIGN)
 
 
 def design_named(name: str) -> Design:

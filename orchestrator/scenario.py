@@ -240,12 +240,12 @@ def build_system(options: ScenarioOptions,
         parse_envelope,
     )
 
-    spec.design = options.design or spec.design or default_design_for(master)
+    spec.design = options.design or spec.design or default_design_for(master, spec.step)
     design = design_named(spec.design)
     apply_design(spec, design)
-    if design.masters is not None and master not in design.masters and warn is not None:
-        warn(f"the {design.name} design is validated on the {', '.join(design.masters)} "
-             f"master only, not on {master}")
+    if not design.validated_for(master, spec.step) and warn is not None:
+        warn(f"the {design.name} design is validated on {design.validity()} only, not on "
+             f"the {master} master at {spec.step:g} s")
     if design.envelope is not None and warn is not None:
         for sentence in outside_envelope(spec, design.envelope):
             warn(f"{sentence}: the {design.name} design is not made for it")

@@ -139,9 +139,10 @@ def test_a_plant_outside_the_envelope_is_warned_about():
     assert math.isclose(DEFAULT_ENVELOPE.bounds("youngs_modulus")[0], 0.8 * E0)
 
 
-def test_the_jacobi_master_gets_the_paper_design_unless_told():
-    """The Jacobi master's validated parameter sets are the paper design's; the robust
-    design there is the user's choice, warned about."""
+def test_the_jacobi_master_and_other_steps_get_the_paper_design_unless_told():
+    """The Jacobi master's validated parameter sets are the paper design's, and the robust
+    design is made for 1 ms; the robust design elsewhere is the user's choice, warned
+    about."""
     spec, _ = build_system(ScenarioOptions(master="jacobi"))
     assert spec.design == "paper"
     assert "coupling_scale" not in spec.instances["controller"].parameters
@@ -150,5 +151,7 @@ def test_the_jacobi_master_gets_the_paper_design_unless_told():
     spec, _ = build_system(ScenarioOptions(master="jacobi", design="robust"),
                            warn=warnings.append)
     assert spec.design == "robust"
-    assert warnings == ["the robust design is validated on the gauss-seidel master only, "
-                        "not on jacobi"]
+    assert warnings == ["the robust design is validated on the gauss-seidel master at "
+                        "0.001 s only, not on the jacobi master at 0.001 s"]
+    spec, _ = build_system(ScenarioOptions(step=2e-3))
+    assert spec.design == "paper"  # the robust margin is made for the 1 ms step
