@@ -159,7 +159,8 @@ class SimulationResult:
 def _scenario(*, controller: str | None, states: str | None, plant_modes: int | None,
               sensor: str | None, master: str, step: float | None, stop: float | None,
               theta_d: float | None, params: Params | None, config: str | os.PathLike | None,
-              system: Mapping[str, Any] | SystemSpec | None) -> ScenarioOptions:
+              system: Mapping[str, Any] | SystemSpec | None,
+              design: str | None = None) -> ScenarioOptions:
     """The keyword arguments as :class:`ScenarioOptions` (spelled as Python), after
     checking what the command line's click choices check there.
 
@@ -168,6 +169,7 @@ def _scenario(*, controller: str | None, states: str | None, plant_modes: int | 
     ConfigError
         Every argument that is not one of its allowed values or not a number.
     """
+    from flexlink.designs import DESIGNS
     from flexlink.orchestrator.scenario import ScenarioOptions
     from flexlink.orchestrator.schedules import SCHEDULES
 
@@ -176,7 +178,8 @@ def _scenario(*, controller: str | None, states: str | None, plant_modes: int | 
                                  ("states", states, STATE_SOURCES),
                                  ("plant_modes", plant_modes, PLANT_MODES),
                                  ("sensor", sensor, SENSORS),
-                                 ("master", master, tuple(SCHEDULES))):
+                                 ("master", master, tuple(SCHEDULES)),
+                                 ("design", design, tuple(DESIGNS))):
         if value is not None and (value not in allowed or isinstance(value, bool)):
             problems.append(f"{name}={shown(value)}: allowed: "
                             f"{', '.join(map(repr, allowed))}")
@@ -202,7 +205,7 @@ def _scenario(*, controller: str | None, states: str | None, plant_modes: int | 
         controller=controller, states=states, plant_modes=plant_modes, sensor=sensor,
         step=numbers.get("step"), stop=numbers.get("stop"), theta_d=numbers.get("theta_d"),
         master=master, params=texts, config=Path(config) if config is not None else None,
-        system=system, spelling="python")
+        system=system, design=design, spelling="python")
 
 
 def _param_texts(params: Params | None, problems: list[str]) -> tuple[str, ...]:
@@ -246,6 +249,7 @@ def simulate(*, controller: str | None = None, states: str | None = None,
              stop: float | None = None, theta_d: float | None = None,
              params: Params | None = None, config: str | os.PathLike | None = None,
              system: Mapping[str, Any] | SystemSpec | None = None,
+             design: str | None = None,
              out: str | os.PathLike | None = None, rerun: str = "off",
              max_output: float = MAX_OUTPUT) -> SimulationResult:
     """Run the closed loop once, as ``flexlink cosim run`` does.
@@ -274,6 +278,11 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         A system described in TOML (``--config``), instead of a preset.
     system : mapping or SystemSpec, optional
         A system as data (the layout of a ``--config`` file), instead of a preset.
+    design : {"robust", "paper"}, optional
+        The controllers' and observer's constants (``--design``): ``robust`` holds
+        over the uncertainty envelope, ``paper`` is Chalhoub et al.'s. Default: the
+        system's ``design``, else ``robust`` on the Gauss-Seidel master at 1 ms and
+        ``paper`` elsewhere (:func:`flexlink.designs.default_design_for`).
     out : path, optional
         Write the run folder there (``config.toml``, ``results.csv``,
         ``summary.json``, ``run.rrd`` with ``rerun="save"``), as a unit, like
@@ -317,7 +326,7 @@ def simulate(*, controller: str | None = None, states: str | None = None,
 
     options = _scenario(controller=controller, states=states, plant_modes=plant_modes,
                         sensor=sensor, master=master, step=step, stop=stop, theta_d=theta_d,
-                        params=params, config=config, system=system)
+                        params=params, config=config, system=system, design=design)
     problems = []
     try:
         mode, url = parse_rerun_mode(rerun) if isinstance(rerun, str) else ("?", None)
@@ -447,7 +456,8 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
           master: str = DEFAULT_SCENARIO.master, step: float | None = None,
           stop: float | None = None, theta_d: float | None = None,
           params: Params | None = None, config: str | os.PathLike | None = None,
-          system: Mapping[str, Any] | SystemSpec | None = None) -> pandas.DataFrame:
+          system: Mapping[str, Any] | SystemSpec | None = None,
+          design: str | None = None) -> pandas.DataFrame:
     """Run a set of co-simulations on Dask, one row per point, as ``flexlink sweep``.
 
     Parameters
@@ -470,7 +480,9 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
         is written.
     keep_runs : bool
         Keep each point's run folder in ``out/runs/`` (needs ``out``).
-    controller, states, plant_modes, sensor, master, step, stop, theta_d, params, config, system
+    controller, states, plant_modes, sensor, master, step, stop, theta_d
+        The scenario every point starts from (as :func:`simulate`).
+    params, config, system, design
         The scenario every point starts from (as :func:`simulate`).
 
     Returns
@@ -495,7 +507,7 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
 
     base = _scenario(controller=controller, states=states, plant_modes=plant_modes,
                      sensor=sensor, master=master, step=step, stop=stop, theta_d=theta_d,
-                     params=params, config=config, system=system)
+                     params=params, config=config, system=system, design=design)
     problems: list[str] = []
     axes = []
     if not isinstance(grid, Mapping):

@@ -138,8 +138,8 @@ def what_ran(summary: dict) -> list[str]:
     lines = [f"ran: controller {text(summary.get('controller'))}, states "
              f"{text(summary.get('states'))}, plant modes {text(summary.get('plant_modes'))}, "
              f"sensor {text(summary.get('sensor'))}, observer "
-             f"{text(summary.get('observer_kind'))}, master {text(summary.get('master'))}, "
-             f"step {summary['step']:g} s"]
+             f"{text(summary.get('observer_kind'))}, design {text(summary.get('design'))}, "
+             f"master {text(summary.get('master'))}, step {summary['step']:g} s"]
     bound = [(f"{b['parameter']} = {_toml_value(b['value'])}", b["bound_by"])
              for b in summary.get("implicit_parameters") or ()]
     width = max((len(setting) for setting, _ in bound), default=0)
@@ -187,7 +187,11 @@ def _print_summary(summary: dict, out_dir: Path, roles: dict) -> None:
         for state, value in errors.items():
             rows.append((f"max |{state} error| (t > 0.1 s)",
                          "n/a" if value is None else f"{value:.3e} {units.get(state, '')}"))
-    rows.append(("status", summary["status"]))
+    status = summary["status"]
+    for name, failure in summary.get("failed_instances", {}).items():
+        status += (f"; {name} failed at t = {failure['time']:g} s (a diagnostic: the loop went "
+                   "on without it)")
+    rows.append(("status", status))
     rows.append(("wall time", _fmt(summary["wall_time"], unit="s", digits=2)))
     width = max(len(r[0]) for r in rows)
     for label, value in rows:

@@ -79,6 +79,9 @@ class ScenarioOptions:
     spelling : {"cli", "python"}
         How messages name the options: ``--step 0.01`` (the command line) or
         ``step=0.01`` (the keyword arguments of :func:`flexlink.simulate`).
+    design : str or None
+        ``--design``: the named design (:data:`flexlink.designs.DESIGNS`); ``None``:
+        the ``--config`` file's ``design``, else :data:`flexlink.designs.DEFAULT_DESIGN`.
     """
 
     controller: str | None = None
@@ -102,6 +105,7 @@ class ScenarioOptions:
             return name if value is None else f"{name}={value!r}"
         flag = "--" + name.replace("_", "-")
         return flag if value is None else f"{flag} {value}"
+    design: str | None = None
 
     def with_values(self, **changes) -> ScenarioOptions:
         """A copy with some options replaced."""
@@ -121,6 +125,14 @@ class ScenarioOptions:
             self.stop if self.stop is not None else DEFAULT_SCENARIO.stop,
             step_name=self.option("step") if self.step is not None else "step",
             stop_name=self.option("stop") if self.stop is not None else "stop")
+
+    def design_problems(self) -> list[str]:
+        from ..designs import DESIGNS
+
+        if self.design is not None and self.design not in DESIGNS:
+            return [f"{self.option('design', repr(self.design))}: allowed: "
+                    f"{', '.join(DESIGNS)}"]
+        return []
 
     def set_point_problems(self) -> list[str]:
         theta_d = self.theta_d
@@ -153,7 +165,7 @@ class ScenarioOptions:
     def problems(self) -> list[str]:
         """Every problem the options have on their own (before any system is made)."""
         return self.experiment_problems() + self.set_point_problems() + \
-            self.structure_problems()
+            self.design_problems() + self.structure_problems()
 
     def overrides(self) -> list[tuple[str, str, Any]]:
         """``--param`` parsed, then :attr:`extra` (call after :meth:`problems` is empty)."""
@@ -168,7 +180,9 @@ def build_system(options: ScenarioOptions,
     over its experiment), ``--theta-d`` on every controller, the ``--param``
     overrides and :attr:`~ScenarioOptions.extra`, then the parameter set
     validated for the master at the step (explicit values win) and the
-    observer's ``communication_step``.
+    observer's ``communication_step``, then the named design's parameters
+    (:mod:`flexlink.designs`; explicit values and the set win). A plant outside the
+    design's envelope is warned about.
 
     Parameters
     ----------
@@ -240,6 +254,30 @@ def build_system(options: ScenarioOptions,
         bind_set(spec, roles_of(spec), parameter_set, _binding_causes(options, spec))
     except ConfigError as exc:
         found.extend(exc.problems)
+    from ..designs import (
+        apply_design,
+        default_design_for,
+        design_named,
+        outside_envelope,
+        parse_envelope,
+    )
+
+    spec.design = options.design or spec.design or default_design_for(master, spec.step)
+    design = design_named(spec.design)
+    apply_design(spec, design)
+    if not design.validated_for(master, spec.step) and warn is not None:
+        warn(f"the {design.name} design is validated on {design.validity()} only, not on "
+             f"the {master} master at {spec.step:g} s")
+    if design.envelope is not None and warn is not None:
+        for sentence in outside_envelope(spec, design.envelope):
+            warn(f"{sentence}: the {design.name} design is not made for it")
+        if spec.uncertainty is not None:
+            wanted = parse_envelope(spec.uncertainty)[0]
+            for name, (low, high) in wanted.factors.items():
+                made_low, made_high = design.envelope.factors[name]
+                if low < made_low or high > made_high:
+                    warn(f"uncertainty.{name} = [{low:g}, {high:g}] is wider than the "
+                         f"{design.name} design's envelope [{made_low:g}, {made_high:g}]")
     return spec, found
 
 

@@ -441,7 +441,7 @@ def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0] == ("ran: controller fsmc, states observer, plant modes 2, sensor ideal, "
-                        "observer luenberger, master jacobi, step 0.001 s")
+                        "observer luenberger, design paper, master jacobi, step 0.001 s")
     jacobi = validated_set("jacobi", 1e-3).parameters
     expected = {f"{role}.{k}": v for role, values in jacobi.items() for k, v in values.items()}
     assert len(expected) == 7
@@ -482,7 +482,7 @@ def test_an_encoder_switches_the_observer_to_kalman_and_says_so(fmu_cache, tmp_p
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0] == ("ran: controller csmc, states true, plant modes 1, sensor encoder, "
-                        "observer kalman, master gauss-seidel, step 0.0005 s")
+                        "observer kalman, design paper, master gauss-seidel, step 0.0005 s")
     assert '  observer.kind = "kalman"' in lines[1] and lines[1].endswith(
         "(from --sensor encoder)")
     bound = {b["parameter"]: (b["value"], b["bound_by"])
