@@ -135,7 +135,7 @@ def experiment_problems(step, stop, *, step_name: str = "step",
     h, t_end = values.get(step_name), values.get(stop_name)
     if h is not None and h < MIN_STEP:
         problems.append(f"{named(step_name, repr(h))}: must be at least {MIN_STEP:g} s")
-    if h is not None and t_end is not None and t_end / h > MAX_POINTS:
+    elif h is not None and t_end is not None and t_end / h > MAX_POINTS:
         problems.append(f"{named(stop_name, repr(t_end))} with {named(step_name, repr(h))}: "
                         f"{t_end / h:.3g} communication points, above the {MAX_POINTS:.0e} an "
                         f"experiment may have; shorten {stop_name} or lengthen {step_name}")

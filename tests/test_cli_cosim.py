@@ -232,7 +232,8 @@ def test_two_runs_into_one_folder_the_second_is_refused(fmu_cache, tmp_path):
 @pytest.mark.parametrize(("args", "fragments"), [
     (["--step", "1e-12"], ["--step 1e-12: must be at least 1e-07 s"]),
     (["--step", "1e-9"], ["--step 1e-09: must be at least 1e-07 s"]),
-    (["--stop", "1e9"], ["1,000,000,000,001 communication points", "above --max-output"]),
+    (["--stop", "1e9"], ["--stop 1000000000.0 with step = 0.001: 1e+12 communication "
+                          "points, above the 1e+09 an experiment may have"]),
     (["--stop", "1e5"], ["100,000,001 communication points", "above --max-output 2 GB"]),
     (["--stop", "2e4"], ["20,000,001 communication points"]),
     (["--stop", "10", "--max-output", "1e5"], ["above --max-output 100 KB"]),

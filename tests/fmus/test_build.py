@@ -64,7 +64,8 @@ def test_each_fmu_vendors_its_own_package_and_what_it_imports():
     # the encoder needs nothing of the model: the skeleton and its own modules
     assert {f for f in files["encoder"] if not f.endswith("__init__.py")} == {
         "fmus/skeleton.py", "fmus/table.py", "fmus/lifecycle.py", "fmus/layout.py",
-        "fmus/encoder/slave.py", "fmus/encoder/core.py", "fmus/encoder/noise.py"}
+        "fmus/typed_access.py", "fmus/encoder/slave.py", "fmus/encoder/core.py",
+        "fmus/encoder/noise.py"}
 
 
 def test_model_description_options_come_from_the_class(tmp_path):
