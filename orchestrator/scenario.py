@@ -305,7 +305,8 @@ def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None 
     run``, :func:`flexlink.simulate` (and each sweep point) run.
 
     :meth:`ScenarioOptions.problems`, then :func:`build_system`, then
-    :func:`prepare_simulation`; every problem of each stage at once.
+    :func:`prepare_simulation`; every problem of each stage at once. The warnings
+    are given only for a system that runs (a refused one gets its problems alone).
 
     Parameters
     ----------
@@ -329,8 +330,13 @@ def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None 
     problems = options.problems()
     if problems:
         raise ConfigError(problems)
-    spec, found = build_system(options, warn=warn)
-    return prepare_simulation(spec, options.master, found, paths)
+    held: list[str] = []
+    spec, found = build_system(options, warn=held.append)
+    sim = prepare_simulation(spec, options.master, found, paths)
+    if warn is not None:
+        for message in held:
+            warn(message)
+    return sim
 
 
 def parameter_validators(keys) -> dict:

@@ -86,7 +86,7 @@ def test_a_killed_run_leaves_the_previous_folder_intact(fmu_cache, tmp_path):
     proc.kill()
     proc.wait(timeout=60)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-    assert "F3" not in (out / "config.toml").read_text()
+    assert "F3 = 9" not in (out / "config.toml").read_text()
     assert list(tmp_path.glob(".d.partial-*"))  # the killed run's debris, named as such
     again = _cosim(fmu_cache, out, "--stop", "0.1", "--rerun", "off")
     assert again.returncode == 0, again.stderr

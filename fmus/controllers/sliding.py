@@ -429,7 +429,8 @@ class SlidingModeCore:
         """
         if self.theta_start is None and t >= self.params.t_on - _TIME_TOL:
             self.theta_start = self.law_state(x)[0]
-            out = None
+            if self.params.approach_time > 0.0:
+                out = None  # the reference now starts from the latched angle
         if self.s0 is None:
             z = self.law_state(x)
             self.s0 = z[2] + self.params.lam * (z[0] - self.params.theta_d)
