@@ -65,6 +65,7 @@ nav:
       - FMU variables: reference/fmus.md
       - TOML schema: reference/toml.md
       - Python API: reference/python-api.md
+      - Source layout: reference/layout.md
   - Results:
       - results/index.md
       - The paper's numbers: results/paper.md
