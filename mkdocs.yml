@@ -6,6 +6,7 @@ exclude_docs: |
   /_hooks/
 hooks:
   - docs/_hooks/fmu_tables.py
+  - docs/_hooks/cli_defaults.py
 theme:
   name: material
   features:

@@ -59,9 +59,9 @@ def variable_table(key: str) -> str:
             high = "" if var.max is None else _number(var.max)
             bounds = f"[{low}, {high}]" if low and high else (f">= {low}" if low else f"<= {high}")
         description = var.description
-        if var.causality == "output":
-            depends = ", ".join(f"`{d}`" for d in var.depends_on) or "none"
-            description += f" (direct feedthrough from: {depends})"
+        if var.causality == "output" and var.depends_on:
+            description += "; direct feedthrough from " + ", ".join(
+                f"`{d}`" for d in var.depends_on)
         rows.append("| " + " | ".join([
             f"`{var.name}`", var.causality, var.type, var.unit or "",
             f"`{_number(var.start)}`", bounds, _cell(description)]) + " |")
