@@ -5,8 +5,8 @@ block may use what an earlier block of its page wrote), as a user who copies the
 from the top would run them:
 
 - ``console``: each ``$ `` line is a command (a line ending in ``\\`` continues it)
-  run by bash; the lines up to the next command are its expected output (its stdout, or
-  stdout followed by stderr: an error message goes to stderr). An output line ``...``
+  run by bash; the lines up to the next command are its expected output (stdout and
+  stderr in one stream, as a terminal shows them). An output line ``...``
   stands for any number of lines, and ``...`` inside a line for any text; trailing
   spaces are ignored. A command must exit 0 unless a ``<!-- exit: N -->`` marker says
   otherwise.
@@ -154,17 +154,14 @@ def run_block(block: Block, cwd: Path, env: dict[str, str]) -> None:
     elif block.lang == "console":
         expected_exit = int(block.markers.get("exit", "0"))
         for command, expected in console_commands(block.text):
-            done = subprocess.run(["bash", "-o", "pipefail", "-c", command], cwd=cwd, env=env,
-                                  capture_output=True, text=True, timeout=TIMEOUT)
-            printed = done.stdout + done.stderr
+            # stdout and stderr in one stream, interleaved as a terminal shows them (the
+            # commands print progress and errors on stderr, results on stdout)
+            done = _run(["bash", "-o", "pipefail", "-c", command], cwd, env)
             assert done.returncode == expected_exit, (
                 f"{block.where}: `{command}` exited {done.returncode}, the page says "
-                f"{expected_exit}\n{printed}")
-            # What the page shows is stdout, or for a message on stderr (an error) both:
-            # a library's warning on stderr does not make a shown output wrong.
-            assert (output_matches(expected, done.stdout.splitlines())
-                    or output_matches(expected, printed.splitlines())), (
-                f"{block.where}: `{command}` printed\n{printed}\nthe page shows\n"
+                f"{expected_exit}\n{done.stdout}")
+            assert output_matches(expected, done.stdout.splitlines()), (
+                f"{block.where}: `{command}` printed\n{done.stdout}\nthe page shows\n"
                 + "\n".join(expected))
 
 
