@@ -11,54 +11,16 @@ written), 130 / 143 / 129 for SIGINT / SIGTERM / SIGHUP.
 from __future__ import annotations
 
 import math
-import shutil
 from pathlib import Path
 
 import click
 
 from flexlink.cli_scenario import fail, options_from, scenario_options
 from flexlink.orchestrator.rerun_process import DEFAULT_MODE
+from flexlink.orchestrator.sizes import MAX_OUTPUT, human_bytes, output_size, size_problem
 
-__all__ = ["cosim_run", "size_problem", "output_size", "human_bytes", "MAX_OUTPUT"]
-
-#: Bytes per value in results.csv (17 significant digits, sign, exponent, comma).
-_CSV_BYTES_PER_VALUE = 24
-#: Default bound on the results a run may write (``--max-output``).
-MAX_OUTPUT = 2e9
-
-
-def human_bytes(n: float) -> str:
-    """``1.5 GB`` and the like (powers of 1000)."""
-    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
-        if n < 1000 or unit == "PB":
-            return f"{n:.3g} {unit}"
-        n /= 1000
-    return f"{n:.3g} EB"
-
-
-def output_size(points: int, columns: int, rerun_save: bool) -> int:
-    """Bytes a run's results take, about: ``results.csv`` (and ``run.rrd``)."""
-    return points * (columns + 1) * _CSV_BYTES_PER_VALUE * (2 if rerun_save else 1)
-
-
-def size_problem(estimate: float, limit: float, folder: Path, what: str) -> str | None:
-    """Why ``estimate`` bytes of results (``what`` they are) must not be written: above
-    ``limit``, or more than ``folder``'s disk has free; ``None`` when they may."""
-    if estimate > limit:
-        return (f"{what}: the results would take about {human_bytes(estimate)}, above "
-                f"--max-output {human_bytes(limit)}; shorten --stop, lengthen --step or raise "
-                "--max-output")
-    probe = folder if folder.exists() else next(
-        (p for p in folder.parents if p.exists()), Path("."))
-    try:
-        free = shutil.disk_usage(probe).free
-    except OSError:
-        return None
-    if estimate > free:
-        return (f"the results would take about {human_bytes(estimate)} but {probe} has "
-                f"{human_bytes(free)} free")
-    return None
-
+__all__ = ["cosim_run", "what_ran", "settling_text", "size_problem", "output_size",
+           "human_bytes", "MAX_OUTPUT"]
 
 @click.command("run")
 @scenario_options
@@ -88,14 +50,10 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
 
     from flexlink.orchestrator import rerun_process
     from flexlink.orchestrator.errors import ConfigError
-    from flexlink.orchestrator.job import ResultsWriteError, roles_of, run_job
+    from flexlink.orchestrator.job import ResultsWriteError, roles_of, run_in_folder
     from flexlink.orchestrator.rerun_process import parse_rerun_mode
     from flexlink.orchestrator.run_folder import RunFolder
-    from flexlink.orchestrator.scenario import (
-        UnusableEnvironmentError,
-        build_system,
-        prepare_simulation,
-    )
+    from flexlink.orchestrator.scenario import UnusableEnvironmentError, simulation_for
 
     problems = options.experiment_problems() + options.set_point_problems()
     try:
@@ -107,38 +65,27 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
         rerun_process.prestart()  # started already, unless called other than by the entry
     if not (math.isfinite(max_output) and max_output > 0):
         problems.append(f"--max-output {max_output!r}: must be a positive number of bytes")
-    problems += options.structure_problems()
+    structure = options.structure_problems()
+    problems += structure
+    if problems and not structure:
+        problems += _parameter_problems(options)
     if problems:
         fail("; ".join(problems) if len(problems) == 1 else str(ConfigError(problems)))
     try:
-        spec, found = build_system(options, warn=_warn)
-        roles = roles_of(spec)
-        try:
-            sim = prepare_simulation(spec, options.master, found)
-        except UnusableEnvironmentError as exc:
-            fail(str(exc), 1)
-        size = size_problem(output_size(len(sim.grid), len(sim.columns), mode == "save"),
-                            max_output, Path(out_dir),
-                            f"{len(sim.grid):,} communication points x {len(sim.columns)} "
-                            "signals")
-        if size:
-            raise ConfigError(size)
-        folder = RunFolder(out_dir)
-        try:
-            staging = folder.acquire()
-        except OSError as exc:
-            raise ConfigError(f"--out {str(out_dir)!r}: cannot be written "
-                              f"({exc.strerror or exc})") from None
+        RunFolder(out_dir)  # refused before anything runs: nothing is touched
+        sim = simulation_for(options, warn=_warn)
     except ConfigError as exc:
         fail(str(exc))
+    except UnusableEnvironmentError as exc:
+        fail(str(exc), 1)
+    roles = roles_of(sim.spec)
     try:
-        outcome = run_job(sim, staging, mode, url, stop=stop_request)
-        folder.commit()
+        outcome = run_in_folder(sim, out_dir, mode, url, stop=stop_request,
+                                max_output=max_output)
+    except ConfigError as exc:
+        fail(str(exc))
     except (ResultsWriteError, OSError) as exc:
-        folder.abandon()
         fail(f"{exc}; the previous results in {out_dir} are unchanged", 1)
-    finally:
-        folder.release()
     summary = outcome.summary
     if as_json:
         click.echo(json.dumps(summary, allow_nan=False))
@@ -159,15 +106,70 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
     return outcome.exit_code
 
 
+def _parameter_problems(options) -> list[str]:
+    """The problems of the system and its parameters, checked with the bad options
+    (step, stop, set-point) left at their defaults, so that one message says all."""
+    from flexlink.orchestrator.errors import ConfigError
+    from flexlink.orchestrator.scenario import simulation_for
+
+    usable = options.with_values(step=None, stop=None, theta_d=None)
+    try:
+        simulation_for(usable)
+    except ConfigError as exc:
+        return exc.problems
+    except Exception:  # noqa: BLE001 - the options' own problems are reported regardless
+        return []
+    return []
+
+
 def _fmt(value, scale=1.0, unit="", digits=3) -> str:
     return "n/a" if value is None else f"{value * scale:.{digits}f} {unit}".rstrip()
+
+
+def what_ran(summary: dict) -> list[str]:
+    """The lines that say what ran: the header (controller, states, plant modes, sensor,
+    observer kind, master, step), then one line per parameter an option set
+    implicitly (``summary["implicit_parameters"]``)."""
+    from flexlink.orchestrator.system import _toml_value
+
+    def text(value) -> str:
+        return "none" if value is None else str(value)
+
+    lines = [f"ran: controller {text(summary.get('controller'))}, states "
+             f"{text(summary.get('states'))}, plant modes {text(summary.get('plant_modes'))}, "
+             f"sensor {text(summary.get('sensor'))}, observer "
+             f"{text(summary.get('observer_kind'))}, design {text(summary.get('design'))}, "
+             f"master {text(summary.get('master'))}, step {summary['step']:g} s"]
+    bound = [(f"{b['parameter']} = {_toml_value(b['value'])}", b["bound_by"])
+             for b in summary.get("implicit_parameters") or ()]
+    width = max((len(setting) for setting, _ in bound), default=0)
+    lines += [f"  {setting:<{width}}  (from {cause})" for setting, cause in bound]
+    return lines
+
+
+def settling_text(summary: dict) -> str:
+    """The settling time, or why there is none: never settled, too short to tell, no
+    set-point (:func:`~flexlink.orchestrator.metrics.settling_verdict`)."""
+    from flexlink.orchestrator.metrics import NEVER_SETTLED, REST_FROM, TOO_SHORT
+
+    verdict, end = summary.get("settling"), summary.get("final_time")
+    if summary["settling_time"] is not None:
+        return _fmt(summary["settling_time"], unit="s")
+    if verdict == NEVER_SETTLED:
+        return f"n/a: never settled (outside the 2 % band at the end, {end:g} s)"
+    if verdict == TOO_SHORT:
+        ends = "reached no point" if end is None else f"ends at {end:g} s"
+        return f"n/a: too short to tell (the run {ends}, before {REST_FROM:g} s)"
+    return "n/a (no set-point)"
 
 
 def _print_summary(summary: dict, out_dir: Path, roles: dict) -> None:
     from flexlink.orchestrator.metrics import REST_FROM
 
+    for line in what_ran(summary):
+        click.echo(line)
     rows = [
-        ("2 % settling time", _fmt(summary["settling_time"], unit="s")),
+        ("2 % settling time", settling_text(summary)),
         ("overshoot", _fmt(summary["overshoot"], unit="%", digits=2)),
         ("max |tip deflection|", _fmt(summary["max_abs_tip_deflection"], 1e3, "mm")),
         ("max |torque|", _fmt(summary["max_abs_torque"], unit="N m", digits=1)),
@@ -185,7 +187,11 @@ def _print_summary(summary: dict, out_dir: Path, roles: dict) -> None:
         for state, value in errors.items():
             rows.append((f"max |{state} error| (t > 0.1 s)",
                          "n/a" if value is None else f"{value:.3e} {units.get(state, '')}"))
-    rows.append(("status", summary["status"]))
+    status = summary["status"]
+    for name, failure in summary.get("failed_instances", {}).items():
+        status += (f"; {name} failed at t = {failure['time']:g} s (a diagnostic: the loop went "
+                   "on without it)")
+    rows.append(("status", status))
     rows.append(("wall time", _fmt(summary["wall_time"], unit="s", digits=2)))
     width = max(len(r[0]) for r in rows)
     for label, value in rows:

@@ -6,7 +6,8 @@ the job's folder: ``config.toml`` (the exact system, to repeat the run),
 ``results.csv`` (streamed as the run goes; FMI cross-check layout),
 ``run.rrd`` when Rerun saves to a file, and ``summary.json`` last (the metrics,
 the status ``complete``, ``failed``, ``interrupted`` or ``terminated``, the wall
-time and the error, strict JSON). The CLI writes the folder as a unit
+time and the error, the diagnostic instances that failed while the run went on
+(``failed_instances``: name -> time and error), strict JSON). The CLI writes the folder as a unit
 (:mod:`~flexlink.orchestrator.run_folder`).
 """
 
@@ -19,16 +20,21 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .errors import ConfigError
 from .master import CoSimulation, RunResult
 from .metrics import Summary
 from .observers import Observer, ProgressBar
 from .pool import InstancePool
 from .results import ResultsWriter, write_csv
+from .run_folder import RunFolder
+from .sizes import MAX_OUTPUT, human_bytes, output_size, size_problem
 from .stopping import StopRequest, exit_code_for
 from .system import CONTROLLERS, SystemSpec
 
-__all__ = ["JobOutcome", "ResultsWriteError", "run_job", "summarise_job", "job_summary",
-           "roles_of", "set_point_of", "write_csv", "strict_json"]
+__all__ = ["JobOutcome", "ResultsWriteError", "run_job", "run_in_folder", "summarise_job",
+           "job_summary", "roles_of", "set_point_of", "write_csv", "strict_json",
+           "describe_system", "start_value", "size_problem", "output_size", "human_bytes",
+           "MAX_OUTPUT"]
 
 
 class ResultsWriteError(RuntimeError):
@@ -79,6 +85,46 @@ def set_point_of(spec: SystemSpec, sim: CoSimulation, roles: dict[str, str]) -> 
         if var.name == "theta_d":
             return float(var.start)
     return None
+
+
+def start_value(spec: SystemSpec, sim: CoSimulation, instance: str, name: str):
+    """Parameter ``name`` of ``instance``: as the system sets it, else its FMU's start
+    value (typed as the model description declares it); ``None`` when neither."""
+    inst = spec.instances[instance]
+    if name in inst.parameters:
+        return inst.parameters[name]
+    for var in sim.descriptions[inst.fmu].modelVariables:
+        if var.name == name:
+            kind = {"Real": float, "Integer": int, "String": str}.get(var.type)
+            if var.type == "Boolean":
+                return str(var.start).lower() in ("true", "1")
+            return kind(var.start) if kind and var.start is not None else var.start
+    return None
+
+
+def describe_system(sim: CoSimulation) -> dict:
+    """What ran, in the terms of ``cosim run``'s options: ``controller`` (its FMU),
+    ``states`` (``observer`` or ``true``: what the controller reads), ``plant_modes``,
+    ``sensor`` (``ideal``, or the FMU between the plant and the observer),
+    ``observer_kind``; ``None`` for a role the system lacks. The master and the step
+    are the summary's own ``master`` and ``step``."""
+    spec = sim.spec
+    roles = roles_of(spec)
+    controller, observer, plant = (roles.get(r) for r in ("controller", "observer", "plant"))
+    states = None
+    if controller is not None:
+        sources = {c.source_instance for c in spec.connections
+                   if c.target_instance == controller}
+        states = ("observer" if observer in sources else "true" if plant in sources
+                  else None)
+    sensor = roles.get("sensor")
+    return {
+        "controller": spec.instances[controller].fmu if controller else None,
+        "states": states,
+        "plant_modes": start_value(spec, sim, plant, "n_modes") if plant else None,
+        "sensor": spec.instances[sensor].fmu if sensor else "ideal",
+        "observer_kind": start_value(spec, sim, observer, "kind") if observer else None,
+    }
 
 
 def strict_json(summary: dict) -> dict:
@@ -136,7 +182,7 @@ def run_job(
 
             plant = roles.get("plant")
             modes = int(spec.instances[plant].parameters.get("n_modes", 2)) if plant else 2
-            sink = RerunSink(rerun_mode, out_dir, roles, theta_d, modes, rerun_url)
+            sink = RerunSink(rerun_mode, out_dir, roles, theta_d, modes, rerun_url, stop=stop)
             observers.append(sink)
         result = sim.run(observers, record=False, stop=stop, pool=pool)
         writer.close()
@@ -155,15 +201,74 @@ def run_job(
     return JobOutcome(result, summary, out_dir)
 
 
+def run_in_folder(sim: CoSimulation, out_dir: Path, rerun_mode: str = "off",
+                  rerun_url: str | None = None, *, stop: StopRequest | None = None,
+                  max_output: float = MAX_OUTPUT, progress_stream=None) -> JobOutcome:
+    """Run ``sim`` into the run folder ``out_dir``, written as a unit
+    (:class:`~flexlink.orchestrator.run_folder.RunFolder`): what ``flexlink cosim run``
+    does once its options are checked.
+
+    Parameters
+    ----------
+    sim : CoSimulation
+    out_dir : Path
+        The run folder (``--out``): it holds the previous run until this one ends.
+    rerun_mode, rerun_url
+        Where the signals stream (see :func:`run_job`).
+    stop : StopRequest, optional
+        Checked at every communication point.
+    max_output : float
+        Refuse a run whose results would exceed this many bytes.
+    progress_stream : text stream, optional
+        Where the progress bar is drawn (on a terminal only; default stderr).
+
+    Returns
+    -------
+    JobOutcome
+        With ``out_dir`` the run folder.
+
+    Raises
+    ------
+    ConfigError
+        The results would exceed ``max_output`` or the disk's free space, ``out_dir``
+        cannot be written or another run holds it; nothing was run.
+    ResultsWriteError, OSError
+        The results could not be written; ``out_dir`` holds the previous run.
+    """
+    out_dir = Path(out_dir)
+    size = size_problem(output_size(len(sim.grid), len(sim.columns), rerun_mode == "save"),
+                        max_output, out_dir,
+                        f"{len(sim.grid):,} communication points x {len(sim.columns)} signals")
+    if size:
+        raise ConfigError(size)
+    folder = RunFolder(out_dir)
+    try:
+        staging = folder.acquire()
+    except OSError as exc:
+        raise ConfigError(f"--out {str(out_dir)!r}: cannot be written "
+                          f"({exc.strerror or exc})") from None
+    try:
+        outcome = run_job(sim, staging, rerun_mode, rerun_url, progress_stream, stop)
+        folder.commit()
+    except (ResultsWriteError, OSError):
+        folder.abandon()
+        raise
+    finally:
+        folder.release()
+    outcome.out_dir = out_dir
+    return outcome
+
+
 def summarise_job(sim: CoSimulation, stop: StopRequest | None = None,
-                  pool: InstancePool | None = None) -> JobOutcome:
+                  pool: InstancePool | None = None, record: bool = False) -> JobOutcome:
     """Run ``sim`` for its summary only: what :func:`run_job` puts in
-    ``summary.json``, without writing anything (``out_dir`` is ``None``)."""
+    ``summary.json``, without writing anything (``out_dir`` is ``None``); with
+    ``record`` the signals are kept in memory (``outcome.result.values``)."""
     wall_start = time.perf_counter()
     roles = roles_of(sim.spec)
     theta_d = set_point_of(sim.spec, sim, roles)
     summary_observer = Summary(roles, theta_d)
-    result = sim.run([summary_observer], record=False, stop=stop, pool=pool)
+    result = sim.run([summary_observer], record=record, stop=stop, pool=pool)
     summary = job_summary(sim, summary_observer, result, theta_d, wall_start, stop)
     return JobOutcome(result, summary, None)
 
@@ -180,9 +285,15 @@ def job_summary(sim: CoSimulation, summary_observer: Summary, result: RunResult,
     summary["loop_time"] = result.loop_time
     summary["status"] = result.status
     summary["error"] = str(result.error) if result.error is not None else None
+    summary["failed_instances"] = {
+        name: {"time": exc.time, "error": str(exc)}
+        for name, exc in result.failed_instances.items()}
     summary["signal"] = None if result.stop_signal is None else stop.name if stop else None
     summary["master"] = result.schedule
+    summary["design"] = sim.spec.design
     summary["theta_d"] = theta_d
     summary["step"] = spec.step
     summary["stop"] = spec.stop
+    summary.update(describe_system(sim))
+    summary["implicit_parameters"] = [b.as_dict() for b in spec.bindings]
     return strict_json(summary)

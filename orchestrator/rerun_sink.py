@@ -43,11 +43,13 @@ from .rerun_recording import (
 __all__ = [
     "RerunSink", "BEAM_EXAGGERATION", "BEAM_FRAME_INTERVAL", "BEAM_VIEW_HALF_WIDTH",
     "BEAM_COLOURS", "DEFAULT_URL", "parse_rerun_mode", "blueprint_for",
-    "viewer_reachable", "split_url", "CLOSE_TIMEOUT",
+    "viewer_reachable", "viewer_in_use", "split_url", "CLOSE_TIMEOUT",
 ]
 
-#: How long the recording may take to finish after the run [s].
+#: How long the recording may take to finish after the run [s] (a signal cuts it short).
 CLOSE_TIMEOUT = 10.0
+#: How often that wait looks at the stop request [s].
+_POLL = 0.05
 #: The HTTP/2 connection preface and an empty SETTINGS frame (RFC 9113, 3.4).
 _HTTP2_HELLO = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
 
@@ -75,6 +77,16 @@ def viewer_reachable(url: str, timeout: float = 0.5) -> bool:
     return len(reply) >= 4 and reply[3] == 4  # frame type 4: SETTINGS
 
 
+def viewer_in_use(port: int) -> str | None:
+    """What ``--rerun spawn`` says when a viewer already listens on ``port`` (rerun then
+    streams into it instead of starting another); ``None`` when none does."""
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    if not viewer_reachable(url):
+        return None
+    return (f"a Rerun viewer already listens at 127.0.0.1:{port}: the run streams into it "
+            "(set FLEXLINK_RERUN_PORT to start one of its own on another port)")
+
+
 class RerunSink(Observer):
     """Sends the blocks of a run to the recording process.
 
@@ -94,12 +106,16 @@ class RerunSink(Observer):
         gRPC URL for ``connect``.
     warn : callable
         Where a warning goes (the run's stderr).
+    stop : StopRequest, optional
+        The run's stop request: a signal noted while :meth:`close` waits for the
+        recording cuts the wait short.
     """
 
     def __init__(self, mode, out_dir: Path, roles, theta_d: float | None, plant_modes: int,
                  url: str | None = None, recording_id: str = "flexlink",
-                 warn: Callable[[str], None] = _warn_stderr) -> None:
+                 warn: Callable[[str], None] = _warn_stderr, stop=None) -> None:
         self.mode = mode
+        self._stop = stop
         self.path = Path(out_dir) / "run.rrd" if mode == "save" else None
         self._warn = warn
         self._proc: subprocess.Popen | None = None
@@ -111,6 +127,10 @@ class RerunSink(Observer):
                 warn(f"no Rerun viewer listening at {url}; the run goes on without live "
                      "signals")
                 self.mode = "off"
+        if mode == "spawn":
+            notice = viewer_in_use(rerun_process.spawn_port())
+            if notice:
+                warn(notice)
         if self.mode == "off":
             return
         header = {"mode": mode, "out_dir": str(out_dir), "roles": roles, "theta_d": theta_d,
@@ -152,21 +172,35 @@ class RerunSink(Observer):
         self._queue.put(None)
         proc = self._proc
         deadline = time.monotonic() + timeout
-        self._writer.join(timeout)
+        signals = self._stop.count if self._stop is not None else 0
+
+        def give_up() -> bool:  # the bound, or a signal since the wait began
+            return time.monotonic() >= deadline or (
+                self._stop is not None and self._stop.count > signals)
+
+        while self._writer.is_alive() and not give_up():
+            self._writer.join(_POLL)
         late = self._writer.is_alive()
         if not late:
             proc.stdin = None  # the writer closed it
-            try:
-                out, err = proc.communicate(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                late = True
+            while True:
+                try:
+                    out, err = proc.communicate(timeout=_POLL)
+                    break
+                except subprocess.TimeoutExpired:
+                    if give_up():
+                        late = True
+                        break
         if late:
             proc.kill()
             self._writer.join()
             proc.stdin = None
             out, err = proc.communicate()
-            self._warn(f"the Rerun recording did not finish within {timeout:g} s (a frozen "
-                       "viewer?); the run's other results are written without it")
+            cut = self._stop is not None and self._stop.count > signals
+            why = (f"was cut short by {self._stop.name}" if cut else
+                   f"did not finish within {timeout:g} s (a frozen viewer?)")
+            self._warn(f"the Rerun recording {why}; the run's other results are written "
+                       "without it")
         for line in out.decode(errors="replace").splitlines():
             if line.strip():
                 self._warn(line.strip())

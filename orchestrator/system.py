@@ -18,6 +18,12 @@ scenarios on a one- or two-mode plant) or from a user's TOML file::
     from = "plant.theta"
     to = "controller.theta"
 
+    design = "robust"     # optional: the named design (flexlink.designs), "paper"
+
+    [uncertainty]         # optional: the envelope the design is made for
+    youngs_modulus = [0.8, 1.2]    # factors of the nominal 71.70 GPa
+    payload_mass = [0.25, 2.0]     # factors of the nominal 3.405 kg
+
 :func:`parse_system` turns such a mapping into a :class:`SystemSpec`, reporting
 every structural problem at once; checks against the FMUs' model descriptions
 are in :mod:`flexlink.orchestrator.validation`.
@@ -39,6 +45,7 @@ __all__ = [
     "Connection",
     "InstanceSpec",
     "SystemSpec",
+    "Binding",
     "parse_system",
     "load_system",
     "read_toml",
@@ -64,6 +71,11 @@ SENSORS = ("ideal", "encoder")
 SENSOR_INSTANCE = "sensor"
 #: What an instance may be called: it becomes a column prefix, a Rerun path and a
 #: TOML key, so a plain identifier.
+#: The largest TOML file read (``--config``, a sweep spec): a system is a few kB.
+MAX_TOML_BYTES = 1_000_000
+#: The deepest nesting of arrays and tables accepted in a TOML file.
+MAX_TOML_DEPTH = 16
+
 _INSTANCE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 
@@ -138,17 +150,65 @@ class InstanceSpec:
     parameters: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class Binding:
+    """A parameter value an option set without the user naming the parameter.
+
+    ``--sensor encoder`` switches the observer to the Kalman kind, ``--master jacobi``
+    binds its validated parameter set, the step sets the observer's
+    ``communication_step``: the summary lists each, and a value the FMU refuses is
+    reported as the option's problem (:attr:`option`), not as a parameter the user
+    never wrote.
+
+    Attributes
+    ----------
+    instance, parameter : str
+        Where the value went.
+    value : object
+        The value.
+    option : str
+        What set it, as the user gave it (``--sensor encoder``, ``--step 0.01``).
+    """
+
+    instance: str
+    parameter: str
+    value: Any
+    option: str
+
+    def as_dict(self) -> dict[str, Any]:
+        """``{"parameter": "observer.kind", "value": "kalman", "bound_by": ...}``."""
+        return {"parameter": f"{self.instance}.{self.parameter}", "value": self.value,
+                "bound_by": self.option}
+
+
 @dataclass
 class SystemSpec:
-    """A whole co-simulation: instances, connections and the experiment."""
+    """A whole co-simulation: instances, connections and the experiment.
+
+    ``bindings`` records the parameters an option set implicitly (see
+    :class:`Binding`); it is not part of the system's file layout.
+    """
 
     instances: dict[str, InstanceSpec]
     connections: list[Connection]
     step: float
     stop: float
+    bindings: list[Binding] = field(default_factory=list, compare=False)
+    #: The named design (:data:`flexlink.designs.DESIGNS`); ``None``: not chosen yet.
+    design: str | None = None
+    #: The ``[uncertainty]`` table as given (factors of the nominal values), or ``None``.
+    uncertainty: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The mapping :func:`parse_system` reads (the file layout)."""
+        data = self._layout()
+        if self.design is not None:
+            data["design"] = self.design
+        if self.uncertainty is not None:
+            data["uncertainty"] = {k: list(v) for k, v in self.uncertainty.items()}
+        return data
+
+    def _layout(self) -> dict[str, Any]:
         return {
             "experiment": {"step": self.step, "stop": self.stop},
             "instances": {
@@ -160,8 +220,14 @@ class SystemSpec:
 
     def to_toml(self) -> str:
         """The system as TOML text that :func:`load_system` reads back unchanged."""
-        lines = ["[experiment]", f"step = {_toml_value(self.step)}",
-                 f"stop = {_toml_value(self.stop)}", ""]
+        lines = [f"design = {_toml_value(self.design)}", ""] if self.design is not None else []
+        lines += ["[experiment]", f"step = {_toml_value(self.step)}",
+                  f"stop = {_toml_value(self.stop)}", ""]
+        if self.uncertainty is not None:
+            lines.append("[uncertainty]")
+            lines += [f"{k} = [{', '.join(_toml_value(float(x)) for x in v)}]"
+                      for k, v in self.uncertainty.items()]
+            lines.append("")
         for name, inst in self.instances.items():
             lines += [f"[instances.{name}]", f"fmu = {_toml_value(inst.fmu)}"]
             if inst.parameters:
@@ -216,7 +282,16 @@ def parse_system(data: dict[str, Any]) -> SystemSpec:
     problems: list[str] = []
     if not isinstance(data, dict):
         raise ConfigError(f"the system must be a table, got {type(data).__name__}")
-    _check_keys("system", data, {"experiment", "instances", "connections"}, problems)
+    _check_keys("system", data, {"experiment", "instances", "connections", "design",
+                                 "uncertainty"}, problems)
+    from ..designs import DESIGNS, parse_envelope
+
+    design = data.get("design")
+    if design is not None and design not in DESIGNS:
+        problems.append(f"design = {shown(design)}: allowed: {', '.join(DESIGNS)}")
+    uncertainty = data.get("uncertainty")
+    if uncertainty is not None:
+        problems += parse_envelope(uncertainty)[1]
     experiment = _table("experiment", data.get("experiment", {}), problems, "step, stop")
     _check_keys("experiment", experiment, {"step", "stop"}, problems)
     step = experiment.get("step", DEFAULT_SCENARIO.step)
@@ -275,7 +350,8 @@ def parse_system(data: dict[str, Any]) -> SystemSpec:
             connections.append(Connection(*ends))
     if problems:
         raise ConfigError(problems)
-    return SystemSpec(instances, connections, float(step), float(stop))
+    return SystemSpec(instances, connections, float(step), float(stop), design,
+                      dict(uncertainty) if uncertainty is not None else None)
 
 
 def load_system(path: Path) -> SystemSpec:
@@ -295,24 +371,50 @@ def read_toml(path: Path, what: str = "a system") -> dict[str, Any]:
     path = Path(path)
     where = f"--config {str(path)!r}"
     try:
-        text = path.read_bytes().decode("utf-8")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_TOML_BYTES + 1)  # bounded: a device or a pipe never ends
     except FileNotFoundError:
         raise ConfigError(f"{where}: the file does not exist") from None
     except IsADirectoryError:
         raise ConfigError(f"{where}: is a folder, not a TOML file") from None
     except OSError as exc:
         raise ConfigError(f"{where}: cannot be read ({exc.strerror})") from None
+    if len(data) > MAX_TOML_BYTES:
+        raise ConfigError(f"{where}: is larger than {MAX_TOML_BYTES // 1000:,} kB; {what} is a "
+                          "TOML file of a few kB")
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{where}: is not UTF-8 text (byte {exc.start}); {what} is a "
                           "TOML file") from None
     import tomllib  # here: a run without a TOML file does not pay for its import
 
     try:
-        return tomllib.loads(text)
+        tables = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where}: is not valid TOML: {exc}") from None
+    except RecursionError:
+        tables = None
     except ValueError as exc:  # e.g. an integer beyond Python's digit limit
         raise ConfigError(f"{where}: a value cannot be read: {exc}") from None
+    if tables is None or _depth(tables) > MAX_TOML_DEPTH:
+        raise ConfigError(f"{where}: arrays or tables are nested more than {MAX_TOML_DEPTH} "
+                          f"deep; {what} nests a few levels")
+    return tables
+
+
+def _depth(value: Any) -> int:
+    """How deeply ``value``'s arrays and tables nest (iterative: any depth is safe)."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        deepest = max(deepest, depth)
+        if depth > MAX_TOML_DEPTH:
+            break
+        children = item.values() if isinstance(item, dict) else \
+            item if isinstance(item, list) else ()
+        stack.extend((child, depth + 1) for child in children)
+    return deepest
 
 
 def preset(
@@ -394,17 +496,19 @@ def parse_parameter_override(text: str) -> tuple[str, str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
-    except ValueError as exc:  # e.g. an integer beyond Python's digit limit
+    except (ValueError, RecursionError) as exc:  # a huge integer, a deep array
         raise ConfigError(f"--param {target.strip()}=<{len(raw)} characters>: the value "
                           f"cannot be read ({exc})") from None
     return inst, name, value
 
 
-def apply_parameter(spec: SystemSpec, instance: str, name: str, value: Any) -> None:
-    """Set a parameter's start value on an instance of ``spec``."""
+def apply_parameter(spec: SystemSpec, instance: str, name: str, value: Any,
+                    given_as: str = "--param") -> None:
+    """Set a parameter's start value on an instance of ``spec`` (``given_as``: how the
+    message names the option that gave it)."""
     if instance not in spec.instances:
         hint = (" (the sensor is ideal: --sensor encoder places one)"
                 if instance == SENSOR_INSTANCE else "")
-        raise ConfigError(f"--param {instance}.{name}: unknown instance {instance!r}; "
+        raise ConfigError(f"{given_as} {instance}.{name}: unknown instance {instance!r}; "
                           f"known: {', '.join(sorted(spec.instances))}{hint}")
     spec.instances[instance].parameters[name] = value

@@ -49,9 +49,11 @@ def scenario_summaries(runner, tmp_path_factory):
         for states in ("true", "observer"):
             for modes in ("1", "2"):
                 out = tmp_path_factory.mktemp(f"{controller}-{states}-{modes}")
+                # the paper's constants: the figures below are the paper's
                 result = runner.invoke(main, [
                     "cosim", "run", "--controller", controller, "--states", states,
-                    "--plant-modes", modes, "--rerun", "off", "--json", "--out", str(out)])
+                    "--plant-modes", modes, "--design", "paper", "--rerun", "off", "--json",
+                    "--out", str(out)])
                 assert result.exit_code == 0, result.output
                 summaries[controller, states, int(modes)] = json.loads(result.stdout)
     return summaries
@@ -174,20 +176,27 @@ def test_rrd_signals_equal_the_csv_and_blueprint_is_present(runner, tmp_path):
         times = batch.column("time").cast("int64").to_numpy() / 1e9
         values = [v[0] for v in batch.column("Scalars:scalars").to_pylist()]
         logged.setdefault(chunk.entity_path, []).extend(zip(times, values, strict=True))
-    for name in ("plant.theta", "plant.tip_deflection", "controller.tau", "observer.theta_hat",
-                 "controller.s", "controller.phi"):
+    from flexlink.orchestrator.rerun_recording import ESTIMATE_STARTUP
+
+    startup = data[:, 0] < ESTIMATE_STARTUP - 1e-9
+    for name, scale in (("plant.theta", 1.0), ("plant.tip_deflection", 1e3),  # mm
+                        ("controller.tau", 1.0), ("controller.s", 1.0), ("controller.phi", 1.0),
+                        ("observer.theta_hat", 1.0)):
         series = sorted(logged["/" + name.replace(".", "/")])
         t, v = np.array(series).T
-        np.testing.assert_allclose(t, data[:, 0], atol=1e-9)
-        np.testing.assert_array_equal(v, data[:, header.index(name)])
+        rows = ~startup if name.startswith("observer.") else slice(None)
+        np.testing.assert_allclose(t, data[rows, 0], atol=1e-9)
+        np.testing.assert_array_equal(v, scale * data[rows, header.index(name)])
+    early = np.array(sorted(logged["/observer_startup/theta_hat"])).T
+    np.testing.assert_array_equal(early[1], data[startup, header.index("observer.theta_hat")])
     assert "/estimation_error/theta" in logged and "/reference/theta_d" in logged
     blueprints = reader.blueprints()
     assert blueprints
     views = {c.entity_path for c in reader.stream(store=blueprints[0])
              if c.entity_path.startswith("/view/") and c.entity_path.count("/") == 2}
     # CSMC: the beam, hub angle (+ its error), tip, torque, q21 / theta_dot / q21_dot
-    # against their estimates (+ each error), s, Phi
-    assert len(views) == 13
+    # against their estimates (+ each error), s, Phi, the 4 start-up estimates
+    assert len(views) == 17
 
 
 def test_two_runs_give_identical_csv(runner, tmp_path):
@@ -284,8 +293,17 @@ def test_unreachable_viewer_warns_and_the_run_goes_on(runner, tmp_path):
     assert time.perf_counter() - start < 30  # no gRPC retry stall
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def test_viewer_that_cannot_start_warns_and_the_run_goes_on(fmu_cache, tmp_path):
-    env = {**_env(fmu_cache), "PATH": "/usr/bin:/bin"}  # no 'rerun' executable
+    # no 'rerun' executable, and a port no viewer of this machine holds (9876 may be)
+    env = {**_env(fmu_cache), "PATH": "/usr/bin:/bin", "FLEXLINK_RERUN_PORT": str(_free_port())}
     proc = subprocess.run(
         [sys.executable, "-m", "flexlink.cli", "cosim", "run", "--stop", "0.2", "--rerun",
          "spawn", "--out", str(tmp_path / "spawn")],
@@ -295,21 +313,45 @@ def test_viewer_that_cannot_start_warns_and_the_run_goes_on(fmu_cache, tmp_path)
     assert (tmp_path / "spawn" / "results.csv").exists()
 
 
+def _fake_rerun(tmp_path, monkeypatch, script: str) -> None:
+    """A ``rerun`` on PATH that runs the shell ``script`` instead of the viewer."""
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    fake = bindir / "rerun"
+    fake.write_text(f"#!/bin/sh\n{script}\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bindir}:{os.environ['PATH']}")
+
+
 def test_view_opens_a_saved_run_in_the_viewer(runner, tmp_path, monkeypatch):
     result, out = _run(runner, tmp_path, "--stop", "0.1")
     assert result.exit_code == 0, result.output
-    bindir = tmp_path / "bin"
-    bindir.mkdir()
     called = tmp_path / "called.txt"
-    fake = bindir / "rerun"
-    fake.write_text(f"#!/bin/sh\necho \"$@\" > {called}\n")
-    fake.chmod(0o755)
-    monkeypatch.setenv("PATH", f"{bindir}:{os.environ['PATH']}")
+    _fake_rerun(tmp_path, monkeypatch, f'echo "$@" > {called}')
     viewed = runner.invoke(main, ["view", str(out)])
-    assert viewed.exit_code == 0, viewed.output
-    deadline = time.monotonic() + 10
-    while not called.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    assert viewed.exit_code == 0, viewed.output  # once the viewer has ended
     assert called.read_text().strip() == str(out / "run.rrd")
     missing = runner.invoke(main, ["view", str(tmp_path / "nowhere")])
     assert missing.exit_code == 2 and "no run.rrd there" in missing.output
+
+
+def test_view_refuses_a_corrupt_recording_and_reports_a_failing_viewer(runner, tmp_path,
+                                                                       monkeypatch):
+    result, out = _run(runner, tmp_path, "--stop", "0.1")
+    assert result.exit_code == 0, result.output
+    called = tmp_path / "called.txt"
+    _fake_rerun(tmp_path, monkeypatch, f"touch {called}\necho 'INFO starting' >&2\n"
+                "echo 'Error: neither WAYLAND_DISPLAY nor DISPLAY is set.' >&2\nexit 3")
+    failed = runner.invoke(main, ["view", str(out)])
+    assert failed.exit_code == 1
+    assert ("the Rerun viewer exited with status 3: Error: neither WAYLAND_DISPLAY nor "
+            "DISPLAY is set.") in failed.output
+    called.unlink()
+    recording = (out / "run.rrd").read_bytes()
+    for name, data in (("truncated.rrd", recording[:len(recording) // 2]),
+                       ("text.rrd", b"not a recording\n" * 10)):
+        (tmp_path / name).write_bytes(data)
+        corrupt = runner.invoke(main, ["view", str(tmp_path / name)])
+        assert corrupt.exit_code == 2, corrupt.output
+        assert "is not a readable Rerun recording" in corrupt.output
+        assert not called.exists()  # the viewer was never started

@@ -28,10 +28,13 @@ from .references import write_reference_run
 from .ssp import write_ssp
 
 __all__ = ["MANIFEST", "ExportRefusedError", "OverwriteWarning", "UnvalidatedExportWarning",
-           "write_export", "foreign_files"]
+           "write_export", "export_preset", "foreign_files"]
 
 #: The exporter's record of what it wrote: ``<sha256>  <file name>`` per line.
 MANIFEST = "flexlink-export.sha256"
+#: The files an export is writing, listed before the first is written: those an
+#: interrupted or killed export left half-written are its own to the next export.
+PENDING = ".flexlink-export.pending"
 #: The SSP package's file name.
 SSP_NAME = "flexlink.ssp"
 
@@ -81,16 +84,26 @@ def foreign_files(directory: Path) -> list[str]:
     if not directory.is_dir():
         return []
     ours = _manifest(directory)
+    pending = _pending(directory)
     foreign = []
     for entry in sorted(directory.iterdir()):
-        if entry.name == MANIFEST:
+        if entry.name in (MANIFEST, PENDING):
             continue
-        ours_unchanged = (entry.is_file() and not entry.is_symlink()
-                          and ours.get(entry.name) == file_sha256(entry))
-        if ours_unchanged:
+        plain_file = entry.is_file() and not entry.is_symlink()
+        if plain_file and (entry.name in pending
+                           or ours.get(entry.name) == file_sha256(entry)):
             continue
         foreign.append(entry.name + ("/" if entry.is_dir() else ""))
     return foreign
+
+
+def _pending(directory: Path) -> set[str]:
+    """The files an interrupted export was writing (empty if none)."""
+    try:
+        text = (directory / PENDING).read_text()
+    except (OSError, UnicodeDecodeError):
+        return set()
+    return {name for name in text.splitlines() if name and "/" not in name}
 
 
 def _parameter_set(master: str, step: float, force: bool, problems: list[str]):
@@ -112,6 +125,43 @@ def _parameter_set(master: str, step: float, force: bool, problems: list[str]):
                 text + ": written anyway (--force); the loop may not settle on that master"),
                 stacklevel=3)
     return chosen
+
+
+def export_preset(directory: Path, *, master: str, controller: str, states: str,
+                  plant_modes: int, sensor: str, step: float, stop: float, force: bool = False,
+                  names: Mapping[str, str] | None = None) -> dict[str, Path]:
+    """The bundle of one of the paper's closed loops (``flexlink export`` and
+    :func:`flexlink.export`): the preset, then :func:`write_export`.
+
+    Parameters
+    ----------
+    directory : Path
+    master, controller, states, plant_modes, sensor, step, stop
+        The loop and the master it is for (see
+        :func:`~flexlink.orchestrator.system.preset`).
+    force : bool
+        See :func:`write_export`.
+    names : mapping, optional
+        How messages name ``step`` and ``stop`` (default ``--step``, ``--stop``).
+
+    Raises
+    ------
+    ConfigError
+        A step or stop time that is not allowed, a preset choice that is not.
+    ExportRefusedError
+        See :func:`write_export`.
+    """
+    from flexlink.orchestrator.errors import ConfigError
+    from flexlink.orchestrator.system import preset
+    from flexlink.orchestrator.timegrid import experiment_problems
+
+    names = {"step": "--step", "stop": "--stop", **(names or {})}
+    problems = experiment_problems(step, stop, step_name=names["step"],
+                                   stop_name=names["stop"])
+    if problems:
+        raise ConfigError(problems)
+    return write_export(directory, preset(controller, states, int(plant_modes), step, stop,
+                                          sensor), master=master, force=force)
 
 
 def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None = None, *,
@@ -187,6 +237,7 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
     directory.mkdir(parents=True, exist_ok=True)
     previous = _manifest(directory)
     made: set[str] = set()  # recorded even if a later step fails: a rerun may replace them
+    (directory / PENDING).write_text("".join(f"{n}\n" for n in sorted(names)))
     try:
         for key, src in paths.items():
             shutil.copyfile(src, written[f"fmu:{key}"])
@@ -209,6 +260,11 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
         kept = {n: d for n, d in previous.items() if n not in made and (directory / n).is_file()}
         kept.update({n: file_sha256(directory / n) for n in made})
         (directory / MANIFEST).write_text("".join(f"{kept[n]}  {n}\n" for n in sorted(kept)))
+        unfinished = sorted(n for n in names - made if (directory / n).is_file())
+        if unfinished:  # left half-written by an error or a signal: still this export's
+            (directory / PENDING).write_text("".join(f"{n}\n" for n in unfinished))
+        else:
+            (directory / PENDING).unlink(missing_ok=True)
     for name in replaced:
         warnings.warn(OverwriteWarning(f"replaced {directory / name}, which flexlink export "
                                        "did not write (--force)"), stacklevel=2)
