@@ -311,7 +311,8 @@ def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None 
     ----------
     options : ScenarioOptions
     warn : callable, optional
-        Gets one sentence per warning (see :func:`build_system`).
+        Gets one sentence per warning (see :func:`build_system`), once every check
+        has passed (a refused system gets its problems only).
     paths : dict, optional
         A cache of built FMU paths (see :func:`prepare_simulation`).
 
@@ -329,8 +330,15 @@ def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None 
     problems = options.problems()
     if problems:
         raise ConfigError(problems)
-    spec, found = build_system(options, warn=warn)
-    return prepare_simulation(spec, options.master, found, paths)
+    # Warnings wait for the checks: a run refused for a parameter (payload_mass = -1)
+    # is not also warned about as a plant outside the design's envelope.
+    held: list[str] = []
+    spec, found = build_system(options, warn=held.append)
+    sim = prepare_simulation(spec, options.master, found, paths)
+    if warn is not None:
+        for message in held:
+            warn(message)
+    return sim
 
 
 def parameter_validators(keys) -> dict:
