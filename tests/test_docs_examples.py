@@ -22,7 +22,7 @@ these languages with neither a way to run it nor a marker fails the test, so no
 example is skipped silently. Other languages (``text``) are shown, not run.
 
 The folder has ``studies/`` of the checkout beside it (the examples that run a
-study spec). The FMUs come from the suite's build cache.
+study spec). The FMUs come from the suite's build cache, built before the first example.
 """
 
 from __future__ import annotations
@@ -239,7 +239,9 @@ def test_every_runnable_block_is_run_or_marked(page):
 @pytest.mark.parametrize("page", [p for p in PAGES
                                   if any(b.lang in RUNNABLE and "not-run" not in b.markers
                                          for b in blocks_of(p))], ids=_page_id)
-def test_the_examples_of_a_page_run_as_shown(page, fmu_cache, tmp_path):
+def test_the_examples_of_a_page_run_as_shown(page, fmu_cache, all_fmus, tmp_path):
+    # all_fmus: built before the first example, so that no example's output holds the
+    # first-use build lines (a page that shows them uses a cache of its own)
     (tmp_path / "studies").symlink_to(ROOT / "studies")
     env = _environment(fmu_cache)
     for block in blocks_of(page):
