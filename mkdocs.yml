@@ -7,6 +7,7 @@ exclude_docs: |
 hooks:
   - docs/_hooks/fmu_tables.py
   - docs/_hooks/cli_defaults.py
+  - docs/_hooks/docstring_roles.py
 theme:
   name: material
   features:
@@ -58,6 +59,7 @@ nav:
       - The controllers: concepts/controllers.md
       - The observer: concepts/observer.md
       - Masters and delay: concepts/masters.md
+      - Robustness and designs: concepts/robustness.md
       - The FMU binary: concepts/fmu-binary.md
       - Run folders: concepts/run-folder.md
   - Reference:
