@@ -260,7 +260,7 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         The controller FMU (default ``fsmc``).
     states : {"observer", "true"}, optional
         Where the controller's states come from (default ``observer``).
-    plant_modes : {1, 2}, optional
+    plant_modes : {2, 1}, optional
         Elastic modes of the plant (default 2).
     sensor : {"ideal", "encoder"}, optional
         What the observer measures (default ``ideal``); ``encoder`` places an
@@ -278,11 +278,12 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         A system described in TOML (``--config``), instead of a preset.
     system : mapping or SystemSpec, optional
         A system as data (the layout of a ``--config`` file), instead of a preset.
-    design : {"robust", "paper"}, optional
-        The controllers' and observer's constants (``--design``): ``robust`` holds
-        over the uncertainty envelope, ``paper`` is Chalhoub et al.'s. Default: the
-        system's ``design``, else ``robust`` on the Gauss-Seidel master at 1 ms and
-        ``paper`` elsewhere (:func:`flexlink.designs.default_design_for`).
+    design : str, optional
+        ``"robust"`` or ``"paper"``: the controllers' and observer's constants
+        (``--design``). ``robust`` holds over the uncertainty envelope, ``paper`` is
+        Chalhoub et al.'s. Default: the system's ``design``, else ``robust`` on the
+        Gauss-Seidel master at 1 ms and ``paper`` elsewhere
+        (:func:`flexlink.designs.default_design_for`).
     out : path, optional
         Write the run folder there (``config.toml``, ``results.csv``,
         ``summary.json``, ``run.rrd`` with ``rerun="save"``), as a unit, like
