@@ -21,6 +21,8 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.superfences
+  - pymdownx.snippets:
+      check_paths: true
   - pymdownx.highlight
   - mkdocs-click
 plugins:
@@ -44,6 +46,7 @@ nav:
       - Your first closed loop: tutorials/first-run.md
       - A parameter sweep: tutorials/first-sweep.md
       - The paper's figures: tutorials/paper.md
+      - In a notebook: tutorials/notebook.md
   - How-to guides:
       - how-to/index.md
       - Describe a system in TOML: how-to/toml-system.md
