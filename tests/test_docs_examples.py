@@ -233,6 +233,16 @@ def test_every_runnable_block_is_run_or_marked(page):
     assert not problems, "\n".join(problems)
 
 
+def test_the_readme_is_short_and_opens_with_the_two_set_up_commands():
+    readme = ROOT / "README.md"
+    assert len(readme.read_text(encoding="utf-8").splitlines()) <= 200
+    first = blocks_of(readme)[0]
+    install, tests = first.text.splitlines()
+    assert first.line <= 5 and first.lang == "sh"
+    assert "pip install -e . " in install and install.endswith("&& flexlink cosim run")
+    assert "pip install -e '.[test]'" in tests and tests.endswith("&& python -m pytest -q")
+
+
 # ------------------------------------------------------------------- the examples
 
 
