@@ -67,8 +67,9 @@ class SimulationResult:
         ``settling``, ``overshoot`` [%], ``max_abs_tip_deflection`` [m],
         ``max_abs_torque`` [N m], ...), how the run ended (``status``,
         ``error``), what ran (``controller``, ``states``, ``plant_modes``,
-        ``sensor``, ``observer_kind``, ``master``, ``step``) and the parameters
-        an option bound (``implicit_parameters``).
+        ``sensor``, ``observer_kind``, ``design``, ``master``, ``step``), the
+        parameters an option bound (``implicit_parameters``) and the diagnostic
+        instances that failed while the loop went on (``failed_instances``).
     system : SystemSpec
         The system that ran, every parameter bound (``config.toml``).
     folder : Path or None
