@@ -67,8 +67,9 @@ class SimulationResult:
         ``settling``, ``overshoot`` [%], ``max_abs_tip_deflection`` [m],
         ``max_abs_torque`` [N m], ...), how the run ended (``status``,
         ``error``), what ran (``controller``, ``states``, ``plant_modes``,
-        ``sensor``, ``observer_kind``, ``master``, ``step``) and the parameters
-        an option bound (``implicit_parameters``).
+        ``sensor``, ``observer_kind``, ``design``, ``master``, ``step``), the
+        parameters an option bound (``implicit_parameters``) and the diagnostic
+        instances that failed while the loop went on (``failed_instances``).
     system : SystemSpec
         The system that ran, every parameter bound (``config.toml``).
     folder : Path or None
@@ -260,7 +261,7 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         The controller FMU (default ``fsmc``).
     states : {"observer", "true"}, optional
         Where the controller's states come from (default ``observer``).
-    plant_modes : {1, 2}, optional
+    plant_modes : {2, 1}, optional
         Elastic modes of the plant (default 2).
     sensor : {"ideal", "encoder"}, optional
         What the observer measures (default ``ideal``); ``encoder`` places an
@@ -278,11 +279,12 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         A system described in TOML (``--config``), instead of a preset.
     system : mapping or SystemSpec, optional
         A system as data (the layout of a ``--config`` file), instead of a preset.
-    design : {"robust", "paper"}, optional
-        The controllers' and observer's constants (``--design``): ``robust`` holds
-        over the uncertainty envelope, ``paper`` is Chalhoub et al.'s. Default: the
-        system's ``design``, else ``robust`` on the Gauss-Seidel master at 1 ms and
-        ``paper`` elsewhere (:func:`flexlink.designs.default_design_for`).
+    design : str, optional
+        ``"robust"`` or ``"paper"``: the controllers' and observer's constants
+        (``--design``). ``robust`` holds over the uncertainty envelope, ``paper`` is
+        Chalhoub et al.'s. Default: the system's ``design``, else ``robust`` on the
+        Gauss-Seidel master at 1 ms and ``paper`` elsewhere
+        (:func:`flexlink.designs.default_design_for`).
     out : path, optional
         Write the run folder there (``config.toml``, ``results.csv``,
         ``summary.json``, ``run.rrd`` with ``rerun="save"``), as a unit, like

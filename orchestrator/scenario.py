@@ -305,14 +305,14 @@ def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None 
     run``, :func:`flexlink.simulate` (and each sweep point) run.
 
     :meth:`ScenarioOptions.problems`, then :func:`build_system`, then
-    :func:`prepare_simulation`; every problem of each stage at once. The warnings
-    are given only for a system that runs (a refused one gets its problems alone).
+    :func:`prepare_simulation`; every problem of each stage at once.
 
     Parameters
     ----------
     options : ScenarioOptions
     warn : callable, optional
-        Gets one sentence per warning (see :func:`build_system`).
+        Gets one sentence per warning (see :func:`build_system`), once every check
+        has passed (a refused system gets its problems only).
     paths : dict, optional
         A cache of built FMU paths (see :func:`prepare_simulation`).
 
@@ -330,6 +330,8 @@ def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None 
     problems = options.problems()
     if problems:
         raise ConfigError(problems)
+    # Warnings wait for the checks: a run refused for a parameter (payload_mass = -1)
+    # is not also warned about as a plant outside the design's envelope.
     held: list[str] = []
     spec, found = build_system(options, warn=held.append)
     sim = prepare_simulation(spec, options.master, found, paths)
