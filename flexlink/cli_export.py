@@ -52,7 +52,9 @@ def _fail(message: str, code: int = 2) -> None:
                    "when DIRECTORY holds files flexlink export did not write (files of the "
                    "same name are replaced, with a warning; the others are kept).")
 @click.option("--host-env", is_flag=True,
-              help="Print the LD_PRELOAD and PYTHONPATH lines a non-Python host needs, and exit.")
+              help="Print the FLEXLINK_LIBPYTHON and PYTHONPATH lines that make a non-Python "
+                   "host use this Python for the FMUs (optional: each FMU records the Python "
+                   "that built it), and exit.")
 def export(directory: Path | None, master: str, controller: str, states: str, plant_modes: str,
            sensor: str, step: float, stop: float, force: bool, host_env: bool) -> None:
     """Write the FMUs, an SSP package of the closed loop and reference runs into DIRECTORY.

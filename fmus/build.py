@@ -20,6 +20,12 @@ Beside that, for start-up: the matrix exponentials of the FMU's default runs are
 computed here and shipped (:mod:`flexlink.fmus.matrix_exponential`), every
 source gets its byte-code, and the C libraries of :data:`C_LIBRARIES` (the
 plant's compiled kernel) are built with fixed flags into ``binaries/linux64/``.
+
+For hosts that are not Python processes, ``resources/`` records the building
+Python (:func:`~flexlink.fmus.native.python_record`: its libpython and
+site-packages), which the FMU's binary loads there. That record holds this
+machine's paths, so it is part of the cache key (:func:`cached_fmu`), not of the
+sources' hash: the GUID and the vendored package name stay the same everywhere.
 """
 
 from __future__ import annotations
@@ -39,10 +45,12 @@ from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
 from .native import (
     C_LIBRARIES,
+    PYTHON_RECORD,
     cached_plant_kernel,
     compile_library,
     compile_shim,
     default_cache_dir,
+    python_record,
 )
 from .reproducible_zip import write_zip
 from .table import Variable, number_text
@@ -279,7 +287,8 @@ def _vendor(spec: FmuSpec, stage: Path, package: str) -> Path:
 def build_fmu(spec: FmuSpec, dest_dir: Path) -> Path:
     """Build one FMU into ``dest_dir``; return the ``.fmu`` path.
 
-    The result depends only on the sources (and the pythonfmu version).
+    The result depends only on the sources (and the pythonfmu version) and on the
+    building Python's record (:func:`~flexlink.fmus.native.python_record`).
     """
     from pythonfmu.builder import FmuBuilder
 
@@ -316,6 +325,7 @@ def build_fmu(spec: FmuSpec, dest_dir: Path) -> Path:
         shim = compile_shim(tmp_path)
         extra = {f"binaries/linux64/{name}": compile_library(source, tmp_path / name)
                  for source, name in C_LIBRARIES.get(spec.key, ())}
+        extra[f"resources/{PYTHON_RECORD}"] = python_record()
         _rewrite_archive(Path(built), target, xml, spec.model_identifier, shim, extra)
     return target
 
@@ -429,7 +439,9 @@ def cached_fmu(name: str, cache_dir: Path | None = None) -> Path:
         raise ValueError(f"unknown FMU {name!r}: allowed are {sorted(FMU_SPECS)}")
     spec = FMU_SPECS[name]
     root = (cache_dir or default_cache_dir()) / "fmus"
-    folder = root / spec.source_hash(index=root / "vendored-modules.json")[:16]
+    source_hash = spec.source_hash(index=root / "vendored-modules.json")
+    # two Pythons sharing a cache each get FMUs that record themselves
+    folder = root / hashlib.sha256(source_hash.encode() + python_record()).hexdigest()[:16]
     target = folder / f"{spec.model_identifier}.fmu"
     if not target.exists():
         # 3 to 6 s an FMU, once per version of the sources: said, not silent

@@ -16,6 +16,7 @@ dropped when too many distinct lists were met.
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable, Sequence
 from operator import attrgetter
 from typing import Any, NamedTuple
@@ -69,7 +70,10 @@ class Layout:
                if v.type not in TYPES or v.causality not in CAUSALITIES]
         if odd:
             raise TypeError(f"{cls.__name__}.VARIABLES: unknown type or causality of {odd}")
+        self.model = cls.__name__
         self.names = tuple(names)
+        #: the FMI type of each value reference (its position in the table)
+        self.types = tuple(v.type for v in variables)
         self.index = {n: i for i, n in enumerate(names)}
         #: per FMI type: value reference -> name
         self.of_type = {t: {i: v.name for i, v in enumerate(variables) if v.type == t}
@@ -105,6 +109,28 @@ class Layout:
             plans.clear()
         plans[vrs] = getter
         return getter
+
+    def wrong_type(self, type_name: str, vr: int, tried: str | None = None) -> str:
+        """Why ``vr`` cannot be read (``tried`` None) or set to ``tried`` as a ``type_name``.
+
+        Names its variable, that variable's type and the call to use (a master that
+        sets every parameter with ``fmi2SetReal`` learns what to call instead), or
+        says that no variable has that value reference.
+        """
+        try:
+            index = operator.index(vr)
+        except TypeError:
+            index = -1
+        verb, call = ("read", "fmi2Get") if tried is None else ("set", "fmi2Set")
+        refused = f"{call}{type_name} of value reference {index if index >= 0 else repr(vr)}"
+        refused += "" if tried is None else f" to {tried}"
+        if not 0 <= index < len(self.names):
+            return (f"{refused} refused: no variable of {self.model} has that value reference "
+                    f"(they are 0 to {len(self.names) - 1})")
+        actual = self.types[index]
+        article = "an" if actual[0] in "AEIOU" else "a"
+        return (f"{self.names[index]} is {article} {actual}: {verb} it with {call}{actual} "
+                f"({refused} refused)")
 
     def remember_set(self, type_name: str, vrs: tuple, names: Sequence[str]) -> None:
         """Remember the plan of ``vrs``, which were just set as ``names`` (all valid)."""

@@ -3,7 +3,9 @@
 The status shim (``status_shim.c``: the FMU's binary, in front of pythonfmu's
 runtime) and the C libraries an FMU ships beside it (:data:`C_LIBRARIES`: the
 plant's compiled kernel). Fixed flags, no timestamps, no paths: the same source
-gives the same bytes. Also where built things are cached (:func:`default_cache_dir`).
+gives the same bytes. Also where built things are cached (:func:`default_cache_dir`),
+and the record of the building Python that the shim loads in a host that is not a
+Python process (:func:`python_record`).
 """
 
 from __future__ import annotations
@@ -11,13 +13,16 @@ from __future__ import annotations
 import hashlib
 import os
 import subprocess
+import sys
+import sysconfig
 import tempfile
 from pathlib import Path
 
 from .plant.kernel import KERNEL_SOURCE, LIBRARY_NAME
 
-__all__ = ["SHIM_SOURCE", "C_LIBRARIES", "LIBRARY_CFLAGS", "compile_shim", "compile_library",
-           "cached_plant_kernel", "default_cache_dir"]
+__all__ = ["SHIM_SOURCE", "C_LIBRARIES", "LIBRARY_CFLAGS", "PYTHON_RECORD", "compile_shim",
+           "compile_library", "cached_plant_kernel", "default_cache_dir", "shared_libpython",
+           "python_folders", "python_record"]
 
 SHIM_SOURCE = Path(__file__).resolve().parent / "status_shim.c"
 
@@ -85,3 +90,55 @@ def default_cache_dir() -> Path:
     """Where built FMUs are cached: ``$FLEXLINK_CACHE`` or ``~/.cache/flexlink``."""
     root = os.environ.get("FLEXLINK_CACHE")
     return Path(root) if root else Path.home() / ".cache" / "flexlink"
+
+
+#: The file in an FMU's ``resources/`` naming the Python it was built with.
+PYTHON_RECORD = "flexlink-python.txt"
+
+
+def shared_libpython() -> Path | None:
+    """The shared libpython of the running Python, or None if it has none.
+
+    ``LIBDIR`` with ``INSTSONAME`` (``libpython3.11.so.1.0``), else ``LDLIBRARY``;
+    a Python built without ``--enable-shared`` has neither as a file.
+    """
+    libdir = Path(sysconfig.get_config_var("LIBDIR") or "")
+    for name in ("INSTSONAME", "LDLIBRARY"):
+        soname = str(sysconfig.get_config_var(name) or "")
+        if ".so" in soname and (libdir / soname).is_file():  # not a static libpython3.x.a
+            return libdir / soname
+    return None
+
+
+def python_folders() -> list[str]:
+    """The ``site-packages`` folders holding numpy, scipy and pythonfmu for this Python."""
+    from importlib.util import find_spec
+
+    folders: list[str] = []
+    for name in ("numpy", "scipy", "pythonfmu"):
+        spec = find_spec(name)  # where it is, without importing it (scipy takes 0.1 s)
+        if spec is None or not spec.origin:
+            raise RuntimeError(f"{name} is not installed in this Python ({sys.executable})")
+        folder = str(Path(spec.origin).resolve().parent.parent)
+        if folder not in folders:
+            folders.append(folder)
+    return folders
+
+
+def python_record() -> bytes:
+    """What an FMU records of the Python building it (:data:`PYTHON_RECORD`).
+
+    Its version, its shared libpython (empty if it has none) and the folders of
+    :func:`python_folders`. In a host that is not a Python process the FMU's binary
+    loads that libpython (``FLEXLINK_LIBPYTHON`` overrides it) and, for a Python of
+    that version, puts the folders on its path after the host's ``PYTHONPATH``.
+    """
+    lib = shared_libpython()
+    lines = [
+        "# The Python this FMU was built with, for hosts that are not Python processes:",
+        "# FLEXLINK_LIBPYTHON overrides libpython; PYTHONPATH comes before pythonpath.",
+        f"version={sys.version_info.major}.{sys.version_info.minor}",
+        f"libpython={lib or ''}",
+        f"pythonpath={os.pathsep.join(python_folders())}",
+    ]
+    return ("\n".join(lines) + "\n").encode()

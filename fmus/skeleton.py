@@ -387,7 +387,7 @@ class TableSlave(Fmi2Slave):
     # -------------------------------------------------------- variables
     def _not_settable(self, type_name: str, vr: int, name: str | None, value: Any) -> None:
         if name is None:
-            raise FmuError(f"value reference {vr} is not a {type_name} variable")
+            raise FmuError(self._layout.wrong_type(type_name, vr, repr(value)))
         if name in self._layout.parameters:
             raise FmuError(f"parameter {name} is fixed after initialization "
                            f"(tried to set {value!r})")

@@ -9,12 +9,14 @@
  * every call, and answers fmi2Error when the Python slave logged a message with
  * fmi2Error status during the call. Nothing else changes.
  *
- * It also says, through the host's logger, what a host is missing when the
- * runtime cannot start: pythonfmu's runtime uses CPython without linking to it,
- * so in a process without libpython loaded globally its dlopen fails
- * ("undefined symbol: _Py_NoneStruct"), and without numpy and scipy on the
- * Python path the slave's import fails. fmi2Instantiate then logs the fix with
- * fmi2Fatal and returns NULL.
+ * pythonfmu's runtime uses CPython without linking to it, so in a process
+ * without libpython loaded globally (a C host: fmuCheck, fmusim, libcosim) its
+ * dlopen would fail ("undefined symbol: _Py_NoneStruct"). fmi2Instantiate then
+ * loads the libpython the FMU was built with, recorded at build time in
+ * resources/flexlink-python.txt (FLEXLINK_LIBPYTHON overrides it), and makes
+ * the recorded site-packages importable (below: finding Python). When neither
+ * loads, or numpy or scipy cannot be imported, it logs what was tried and what
+ * to set with fmi2Fatal and returns NULL.
  *
  * The per-step calls take a shorter way (the fast path, below): pythonfmu's
  * runtime builds its argument lists with Py_BuildValue, looks each method up by
@@ -30,6 +32,7 @@
  * end, instead of one made and freed by every call (below: host threads).
  */
 #define _GNU_SOURCE
+#include <ctype.h>
 #include <dlfcn.h>
 #include <math.h>
 #include <pthread.h>
@@ -44,11 +47,14 @@
 #define INNER_SUFFIX "_pythonfmu.so"
 #endif
 
-/* The host environment a non-Python host needs (flexlink.export.host). */
+/* What a host may set to choose the Python (flexlink.export.host). */
+#define LIBPYTHON_VARIABLE "FLEXLINK_LIBPYTHON"
 #define HOST_ENVIRONMENT \
-    "LD_PRELOAD=<python-prefix>/lib/libpython3.<minor>.so.1.0 and " \
+    LIBPYTHON_VARIABLE "=<python-prefix>/lib/libpython3.<minor>.so.1.0 and " \
     "PYTHONPATH=<site-packages holding numpy, scipy and pythonfmu>; " \
     "`flexlink export --host-env` prints both lines for the machine it runs on"
+/* Beside the FMU's other resources: the Python it was built with (flexlink.fmus.native). */
+#define PYTHON_RECORD "flexlink-python.txt"
 
 typedef struct {
     fmi2Component inner;
@@ -140,6 +146,190 @@ __attribute__((destructor)) static void release_inner(void) {
         dlclose(inner_lib);
         inner_lib = NULL;
     }
+}
+
+/* ------------------------------------------------------------- finding Python
+ * A Python host has libpython in the process; any other host has not. Then the
+ * libpython named by FLEXLINK_LIBPYTHON, else the one the FMU records, is loaded
+ * with its symbols global, so that pythonfmu's runtime and the extension modules
+ * of numpy and scipy find them. While that Python starts (in the runtime's first
+ * fmi2Instantiate) PYTHONPATH holds the host's own value first, then the recorded
+ * site-packages, added only when the loaded Python has the recorded version (a
+ * venv's packages are not on the path of the Python it was made from; another
+ * version's compiled modules would not import). The environment is restored once
+ * Python has read it.
+ */
+typedef struct {
+    int read;              /* 1: looked for (found or not) */
+    int found;
+    char file[4096];       /* where it was found, or last looked for */
+    char version[32];      /* "3.11" */
+    char libpython[4096];  /* empty: the building Python had no shared libpython */
+    char pythonpath[16384];
+} PythonRecord;
+
+static PythonRecord record;
+static pthread_mutex_t start_lock = PTHREAD_MUTEX_INITIALIZER; /* instantiation, record, PYTHONPATH */
+
+/* The local path of a file: URI (file:///p, file:/p, file://localhost/p), percent-decoded. */
+static int uri_path(const char* uri, char* out, size_t size) {
+    if (!uri || strncmp(uri, "file:", 5)) return 0;
+    const char* p = uri + 5;
+    if (!strncmp(p, "//localhost/", 12)) p += 11;
+    else if (!strncmp(p, "///", 3)) p += 2;
+    else if (p[0] == '/' && p[1] == '/') return 0; /* a file on another host */
+    if (*p != '/') return 0;
+    size_t n = 0;
+    for (; *p && n + 1 < size; p++) {
+        if (p[0] == '%' && isxdigit((unsigned char)p[1]) && isxdigit((unsigned char)p[2])) {
+            char hex[3] = {p[1], p[2], 0};
+            out[n++] = (char)strtol(hex, NULL, 16);
+            p += 2;
+        } else {
+            out[n++] = *p;
+        }
+    }
+    out[n] = 0;
+    return !*p;
+}
+
+static int read_record_file(const char* path) {
+    FILE* f = fopen(path, "r");
+    if (!f) return 0;
+    char* line = NULL;
+    size_t cap = 0;
+    ssize_t len;
+    while ((len = getline(&line, &cap, f)) >= 0) {
+        while (len > 0 && (line[len - 1] == '\n' || line[len - 1] == '\r')) line[--len] = 0;
+        char* value = strchr(line, '=');
+        if (line[0] == '#' || !value) continue;
+        *value++ = 0;
+        if (!strcmp(line, "version")) snprintf(record.version, sizeof(record.version), "%s", value);
+        else if (!strcmp(line, "libpython"))
+            snprintf(record.libpython, sizeof(record.libpython), "%s", value);
+        else if (!strcmp(line, "pythonpath"))
+            snprintf(record.pythonpath, sizeof(record.pythonpath), "%s", value);
+    }
+    free(line);
+    fclose(f);
+    return 1;
+}
+
+/* The record: in the folder of the host's resources URI, else in the FMU's resources/
+ * beside binaries/ (found from this binary's own path). */
+static void read_record(fmi2String resources) {
+    if (record.read) return;
+    record.read = 1;
+    char dir[4096];
+    if (uri_path(resources, dir, sizeof(dir))) {
+        size_t n = strlen(dir);
+        while (n > 1 && dir[n - 1] == '/') dir[--n] = 0;
+        snprintf(record.file, sizeof(record.file), "%s/%s", dir, PYTHON_RECORD);
+        if ((record.found = read_record_file(record.file))) return;
+    }
+    Dl_info info;
+    if (!dladdr((void*)&read_record, &info) || !info.dli_fname) return;
+    snprintf(dir, sizeof(dir), "%s", info.dli_fname);
+    for (int up = 0; up < 3; up++) { /* <fmu>/binaries/linux64/<model>.so -> <fmu> */
+        char* slash = strrchr(dir, '/');
+        if (!slash) return;
+        *slash = 0;
+    }
+    snprintf(record.file, sizeof(record.file), "%s/resources/%s", dir, PYTHON_RECORD);
+    record.found = read_record_file(record.file);
+}
+
+static int python_in_process(void) { return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL; }
+
+/* Load a libpython with its symbols global; 0 and why in `why` if it cannot be or is none. */
+static int load_libpython(const char* path, char* why, size_t size) {
+    void* lib = dlopen(path, RTLD_NOW | RTLD_GLOBAL);
+    if (!lib) {
+        const char* error = dlerror();
+        snprintf(why, size, "%s", error ? error : "cannot be loaded");
+        return 0;
+    }
+    if (!dlsym(lib, "Py_IsInitialized")) {
+        snprintf(why, size, "it loads but is not a libpython (no Py_IsInitialized)");
+        dlclose(lib);
+        return 0;
+    }
+    return 1;
+}
+
+/* Python's symbols in the process: 1 if they are (loaded here if need be); else 0, and
+ * what was tried in python_error. The caller holds start_lock. */
+static char python_error[6144];
+
+static int load_python(fmi2String resources) {
+    if (python_in_process()) return 1;
+    read_record(resources);
+    const char* chosen = getenv(LIBPYTHON_VARIABLE);
+    char first[2048], second[3072], why[512];
+    if (chosen && *chosen) {
+        if (load_libpython(chosen, why, sizeof(why))) return 1;
+        snprintf(first, sizeof(first), "%s=%.1024s: %s", LIBPYTHON_VARIABLE, chosen, why);
+    } else {
+        snprintf(first, sizeof(first), "%s is not set", LIBPYTHON_VARIABLE);
+    }
+    if (record.libpython[0]) {
+        if (load_libpython(record.libpython, why, sizeof(why))) return 1;
+        snprintf(second, sizeof(second), "the libpython the FMU was built with, %.1024s (%.1024s): %s",
+                 record.libpython, record.file, why);
+    } else if (record.found) {
+        snprintf(second, sizeof(second), "the Python the FMU was built with had no shared "
+                 "libpython (%.1024s)", record.file);
+    } else {
+        snprintf(second, sizeof(second), "the FMU's record of the Python it was built with is "
+                 "missing (%.1024s)", record.file[0] ? record.file : PYTHON_RECORD);
+    }
+    snprintf(python_error, sizeof(python_error), "%s; %s", first, second);
+    return 0;
+}
+
+/* Does Py_GetVersion() ("3.11.7 (main, ...)") begin with the recorded "3.11"? */
+static int recorded_version(void) {
+    const char* (*version)(void) = (const char* (*)(void))dlsym(RTLD_DEFAULT, "Py_GetVersion");
+    size_t n = strlen(record.version);
+    if (!version || !n) return 0;
+    const char* v = version();
+    return v && !strncmp(v, record.version, n) && v[n] == '.';
+}
+
+static char* saved_path = NULL;
+static int path_changed = 0, path_existed = 0;
+static char added_path[sizeof(record.pythonpath) + 64] = ""; /* what was added, for messages */
+
+/* Before the runtime starts Python: the recorded site-packages after the host's
+ * PYTHONPATH. The caller holds start_lock and calls restore_path after. */
+static void add_recorded_path(fmi2String resources) {
+    int (*initialized)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    if (!initialized || initialized()) return;
+    read_record(resources);
+    if (!record.pythonpath[0] || !recorded_version()) return;
+    const char* old = getenv("PYTHONPATH");
+    size_t n = (old ? strlen(old) + 1 : 0) + strlen(record.pythonpath) + 1;
+    char* value = (char*)malloc(n);
+    if (!value) return;
+    snprintf(value, n, "%s%s%s", old && *old ? old : "", old && *old ? ":" : "",
+             record.pythonpath);
+    path_existed = old != NULL;
+    saved_path = old ? strdup(old) : NULL;
+    if (setenv("PYTHONPATH", value, 1) == 0) {
+        path_changed = 1;
+        snprintf(added_path, sizeof(added_path), "%s", record.pythonpath);
+    }
+    free(value);
+}
+
+static void restore_path(void) {
+    if (path_changed) {
+        if (path_existed && saved_path) setenv("PYTHONPATH", saved_path, 1);
+        else unsetenv("PYTHONPATH");
+    }
+    free(saved_path);
+    saved_path = NULL;
+    path_changed = path_existed = 0;
 }
 
 static void shim_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
@@ -549,35 +739,53 @@ static int can_hold(const FastPath* f, const fmi2ValueReference vr[], size_t n, 
 const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char* fmi2GetVersion(void) { return fmi2Version; }
 
+/* The host's logger, before there is an instance to log through. */
+#define HOST_LOG(...) do { \
+        if (functions && functions->logger) \
+            functions->logger(functions->componentEnvironment, name, fmi2Fatal, \
+                              "logStatusFatal", __VA_ARGS__); \
+    } while (0)
+
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                               fmi2String resources, const fmi2CallbackFunctions* functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
+    pthread_mutex_lock(&start_lock);
+    if (!load_python(resources)) {
+        pthread_mutex_unlock(&start_lock);
+        HOST_LOG("this FMU runs Python code and no libpython is loaded in this process; "
+                 "none could be loaded: %s. Set %s", python_error, HOST_ENVIRONMENT);
+        return NULL;
+    }
     if (!load_inner()) {
-        /* Without libpython in the process the runtime's Python symbols are undefined. */
-        int no_python = strstr(load_error, "undefined symbol") && strstr(load_error, "Py");
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment, name, fmi2Fatal, "logStatusFatal",
-                              "cannot load the pythonfmu runtime next to this binary (%s)%s "
-                              "this FMU runs Python code: start the host with %s",
-                              load_error,
-                              no_python ? ": libpython is not loaded in this process;" : ";",
-                              HOST_ENVIRONMENT);
+        pthread_mutex_unlock(&start_lock);
+        HOST_LOG("cannot load the pythonfmu runtime next to this binary (%s); this FMU runs "
+                 "Python code: set %s", load_error, HOST_ENVIRONMENT);
         return NULL;
     }
     Shim* s = (Shim*)calloc(1, sizeof(Shim));
-    if (!s) return NULL;
+    if (!s) {
+        pthread_mutex_unlock(&start_lock);
+        return NULL;
+    }
     if (functions) s->user = *functions;
     s->callbacks = s->user;
     s->callbacks.logger = shim_logger;
     s->callbacks.componentEnvironment = s;
     s->user_logging = loggingOn;
+    add_recorded_path(resources);
     /* Logging stays on inside so that error messages always reach the shim. */
     s->inner = inner_fmi2Instantiate(name, type, guid, resources, &s->callbacks, visible, fmi2True);
+    restore_path();
+    pthread_mutex_unlock(&start_lock);
     if (!s->inner) {
         if (s->module_missing && s->user.logger)
             s->user.logger(s->user.componentEnvironment, name, fmi2Fatal, "logStatusFatal",
-                           "a Python module this FMU needs is missing in the host's Python: "
-                           "start the host with %s", HOST_ENVIRONMENT);
+                           "a Python module this FMU needs is missing in the host's Python "
+                           "(numpy, scipy and pythonfmu must be importable; %s%s): set %s",
+                           added_path[0] ? "the FMU added the site-packages it was built with, "
+                                         : "the site-packages the FMU was built with were not "
+                                           "added: the Python is not the one it was built with",
+                           added_path, HOST_ENVIRONMENT);
         free(s);
         return NULL;
     }

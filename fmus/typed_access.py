@@ -35,7 +35,7 @@ def getter_of(type_name: str, convert: Callable) -> Callable:
             try:
                 getter = self._layout.get_plan(type_name, vrs)
             except KeyError as exc:
-                raise FmuError(f"value reference {exc.args[0]} is not a {type_name} variable"
+                raise FmuError(self._layout.wrong_type(type_name, exc.args[0])
                                ) from None
         return list(map(convert, getter(self)))
 

@@ -13,7 +13,7 @@ per concept:
     foreign masters: :func:`simulate_ssp_fmpy`, :func:`simulate_ssp_libcosim`,
     and flexlink's model of them, :func:`simulate_jacobi`;
 :mod:`.host`
-    what a non-Python host needs: :func:`host_environment`;
+    what a non-Python host may set to choose the FMUs' Python: :func:`host_environment`;
 :mod:`.bundle`
     the bundle for one master schedule and step, and what it refuses:
     :func:`write_export`;

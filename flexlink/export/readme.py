@@ -1,7 +1,7 @@
 """The README of an export bundle: what is in it, which master it is for, how to run it.
 
 Written with placeholders only (no path of the machine that exported it): the
-two host lines come from
+two optional host lines come from
 :data:`~flexlink.export.host.HOST_ENVIRONMENT_TEMPLATE`, and
 ``flexlink export --host-env`` prints the real ones where it runs.
 """
@@ -109,17 +109,19 @@ def readme_text(spec, models: dict[str, str], ssp_name: str, master: str,
         "## What every host needs",
         "",
         "The FMUs run Python code (`needsExecutionTool=\"true\"`): CPython 3.11 or newer, "
-        "built with a shared libpython, with numpy, scipy and pythonfmu importable. A host "
-        "that is not a Python process (libcosim's `cosim`, a C/C++ or vendor tool) must be "
-        "started with libpython preloaded and those packages on the path:",
+        "built with a shared libpython, with numpy, scipy and pythonfmu importable. Each FMU "
+        "records the Python that built it and loads it itself, so any host (libcosim's "
+        "`cosim`, fmuCheck, fmusim, a C/C++ or vendor tool) runs them with no environment "
+        "lines on the machine that exported them. The two lines below are optional "
+        "overrides, for another Python or another machine:",
         "",
         "```sh",
         *HOST_ENVIRONMENT_TEMPLATE,
         "```",
         "",
-        "`flexlink export --host-env` prints the two lines for the machine it runs on. "
-        "Without them an FMU's `fmi2Instantiate` returns NULL and logs (fmi2Fatal) what to "
-        "set.",
+        "`flexlink export --host-env` prints them for the machine it runs on. When no "
+        "libpython can be loaded an FMU's `fmi2Instantiate` returns NULL and logs "
+        "(fmi2Fatal) what it tried and what to set.",
         "",
         "## Running it",
         "",
