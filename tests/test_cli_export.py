@@ -89,6 +89,7 @@ def test_readme_shows_placeholders_never_this_machines_paths(bundle):
     out, _ = bundle
     readme = (out / "README.md").read_text()
     assert "\n".join(HOST_ENVIRONMENT_TEMPLATE) in readme
+    assert "The two lines below are optional overrides" in readme
     assert "cosim run flexlink.ssp --end-time 5.0 --output-dir <results-folder>" in readme
     machine = [line.partition("=")[2] for line in host_environment()]
     machine += [str(out), sys.prefix, sysconfig.get_config_var("LIBDIR")]
@@ -190,7 +191,7 @@ def test_host_env_prints_this_machines_lines():
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
     assert len(lines) == 2
-    lib = lines[0].removeprefix("export LD_PRELOAD=")
+    lib = lines[0].removeprefix("export FLEXLINK_LIBPYTHON=")
     assert Path(lib).is_file() and Path(lib).name == sysconfig.get_config_var("INSTSONAME")
     folders = lines[1].removeprefix("export PYTHONPATH=").split(":")
     assert all((Path(f) / "numpy").is_dir() or (Path(f) / "scipy").is_dir() for f in folders)

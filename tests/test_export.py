@@ -207,7 +207,8 @@ def test_cli_export_writes_the_bundle(all_fmus, tmp_path, monkeypatch):
         assert len(read_reference_run(out, model).reference) == 5001
     assert (out / "flexlink.ssp").is_file()
     readme = (out / "README.md").read_text()
-    assert "LD_PRELOAD=" in readme and "PYTHONPATH=" in readme and "Jacobi" in readme
+    assert "FLEXLINK_LIBPYTHON=" in readme and "PYTHONPATH=" in readme and "Jacobi" in readme
+    assert "LD_PRELOAD" not in readme  # the FMUs load libpython themselves
 
 
 def test_every_component_binding_and_connection_is_in_the_ssd(all_fmus):

@@ -143,3 +143,58 @@ def test_invalid_string_parameters_are_listed_by_the_fmu(all_fmus):
             in text)
     assert "kbar = 'guessed'" in text and "internal_step = -1.0: must be > 0" in text
     inst.slave.freeInstance()
+
+
+def test_a_parameter_set_with_the_wrong_type_is_refused_naming_the_call_to_use(
+        all_fmus, descriptions):
+    """A master that sets every parameter with fmi2SetReal (CoFmuPy does) gets fmi2Error
+    for each Integer, Boolean or String one, with a message naming the variable, its type
+    and the call to use; after fmi2Reset the right call sets it and the FMU starts."""
+    refused = set()
+    for key, md in descriptions.items():
+        typed = [v for v in md.modelVariables
+                 if v.causality == "parameter" and v.type != "Real"]
+        inst = Instance(all_fmus[key], "typed")
+        for v in typed:
+            inst.slave.setupExperiment(startTime=0.0)
+            inst.slave.enterInitializationMode()
+            with pytest.raises(FMICallException) as err:
+                inst.slave.setReal([v.valueReference], [1.0])
+            assert err.value.status == 3, (key, v.name)  # fmi2Error: the instance lives on
+            article = "an" if v.type == "Integer" else "a"
+            assert (f"{v.name} is {article} {v.type}: set it with fmi2Set{v.type} "
+                    f"(fmi2SetReal of value reference {v.valueReference} to 1.0 refused)"
+                    in inst.messages[-1][1]), inst.messages[-1]
+            refused.add(v.name)
+            inst.slave.reset()
+        inst.slave.setupExperiment(startTime=0.0)
+        inst.slave.enterInitializationMode()
+        for v in typed:  # the start values, with the call each type takes
+            {"Integer": inst.slave.setInteger, "Boolean": inst.slave.setBoolean,
+             "String": inst.slave.setString}[v.type]([v.valueReference], [
+                 {"Integer": int, "Boolean": lambda s: s == "true", "String": str}[v.type](
+                     v.start)])
+        inst.slave.exitInitializationMode()
+        inst.slave.doStep(0.0, 1e-3)
+        inst.free()
+    # the ones CoFmuPy's loop sets, among all the others
+    assert {"n_modes", "predict_steps", "prediction_estimator", "kind"} < refused
+
+
+def test_reading_a_variable_with_the_wrong_call_names_the_call_to_use(all_fmus, descriptions):
+    n_modes = {v.name: v for v in descriptions["plant"].modelVariables}["n_modes"]
+    inst = Instance(all_fmus["plant"], "typed")
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    with pytest.raises(FMICallException) as err:
+        inst.slave.getReal([n_modes.valueReference])
+    assert err.value.status == 3
+    assert (f"n_modes is an Integer: read it with fmi2GetInteger (fmi2GetReal of value "
+            f"reference {n_modes.valueReference} refused)") in inst.messages[-1][1]
+    inst.slave.reset()
+    inst.slave.setupExperiment(startTime=0.0)
+    inst.slave.enterInitializationMode()
+    with pytest.raises(FMICallException):
+        inst.slave.getReal([len(descriptions["plant"].modelVariables)])
+    assert "no variable of FlexlinkPlant has that value reference" in inst.messages[-1][1]
+    inst.slave.freeInstance()

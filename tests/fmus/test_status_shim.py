@@ -1,24 +1,28 @@
-"""What a non-Python (C) host sees: the status shim names the missing host environment.
+"""What a non-Python (C) host sees: the FMUs load the Python they were built with.
 
-A small C program loads the FMU's binary with dlopen, as libcosim or any C master
-does, and calls fmi2Instantiate with a logger. Without libpython in the process,
-pythonfmu's runtime cannot load; without numpy on the Python path, the slave cannot
-be created. In both cases the shim logs (fmi2Fatal) the two lines to set, and
-instantiate returns NULL. With the lines ``flexlink export --host-env`` prints, the
-same host runs the FMU.
+A small C program loads the FMU's binary with dlopen, as libcosim, fmuCheck or any C
+master does, and calls fmi2Instantiate with a logger, with no LD_PRELOAD and no
+PYTHONPATH. The FMU's binary loads the libpython recorded in the FMU (or the one
+FLEXLINK_LIBPYTHON names) and puts the recorded site-packages after the host's
+PYTHONPATH, so every FMU runs as through fmpy. When no libpython loads, or numpy
+cannot be imported, it logs (fmi2Fatal) what it tried and what to set, and
+instantiate returns NULL.
 """
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
+from flexlink.fmus.native import PYTHON_RECORD
 from flexlink.orchestrator.archive import open_fmu
 
 from flexlink.export import HOST_ENVIRONMENT_TEMPLATE, host_environment
+from flexlink.export.host import LIBPYTHON_VARIABLE
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
 
@@ -51,6 +55,8 @@ int main(int argc, char** argv) {
     fmi2Component c = fmi2Instantiate("host", fmi2CoSimulation, argv[2], argv[3], &callbacks,
                                       fmi2False, fmi2False);
     if (!c) { printf("fmi2Instantiate returned NULL\n"); return 1; }
+    const char* path = getenv("PYTHONPATH");
+    printf("PYTHONPATH after instantiation: %s\n", path ? path : "(unset)");
     if (argc == 8) {
         fmi2ValueReference in = atoi(argv[4]), out = atoi(argv[6]);
         fmi2Real u = atof(argv[5]), y = 0.0;
@@ -94,12 +100,15 @@ def c_host(tmp_path_factory) -> Path:
     return _compile_host(tmp_path_factory.mktemp("c-host"), _HOST, "-ldl")
 
 
-def _bare_env() -> dict[str, str]:
-    """The environment of a C host started without the two lines."""
-    return {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
+def _bare_env(**extra: str) -> dict[str, str]:
+    """The environment of a C host started with no line about Python (plus ``extra``)."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("LD_PRELOAD", "PYTHONPATH", LIBPYTHON_VARIABLE)}
+    return {**env, **extra}
 
 
 def _host_env(pythonpath_first: Path | None = None) -> dict[str, str]:
+    """The bare environment with the lines ``flexlink export --host-env`` prints."""
     env = _bare_env()
     for line in host_environment():
         name, _, value = line.removeprefix("export ").partition("=")
@@ -109,65 +118,194 @@ def _host_env(pythonpath_first: Path | None = None) -> dict[str, str]:
     return env
 
 
+def _run_unpacked(c_host: Path, folder: Path, guid: str, model: str, env: dict[str, str],
+                  *extra: str):
+    binary = folder / "binaries" / "linux64" / f"{model}.so"
+    return subprocess.run([str(c_host), str(binary), guid, (folder / "resources").as_uri(),
+                           *extra], env=env, capture_output=True, text=True, timeout=120)
+
+
 def _run(c_host: Path, fmu: Path, env: dict[str, str], *extra: str):
     archive = open_fmu(fmu)
-    binary = archive.unzipdir / "binaries" / "linux64" / f"{archive.model_identifier}.so"
-    resources = (archive.unzipdir / "resources").as_uri()
-    return subprocess.run([str(c_host), str(binary), archive.description.guid, resources,
-                           *extra], env=env, capture_output=True, text=True, timeout=120)
+    return _run_unpacked(c_host, Path(archive.unzipdir), archive.description.guid,
+                         archive.model_identifier, env, *extra)
+
+
+def _output(proc) -> tuple[float, int]:
+    """The C host's output value and the OR of its calls' statuses."""
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    words = proc.stdout.split()
+    return float(words[words.index("output") + 1]), int(words[-1])
+
+
+def _through_fmpy(fmu: Path, key: str, input_vr: int, value: float, output_vr: int,
+                  steps: int) -> float:
+    """What the same calls give in this Python process (fmpy, libpython already loaded)."""
+    from flexlink.orchestrator.fmi import FmuInstance
+
+    instance = FmuInstance(key, open_fmu(fmu))
+    try:
+        instance.setup(0.0, 1.0)
+        instance.enter_initialization_mode()
+        instance.exit_initialization_mode()
+        for k in range(steps):
+            instance.slave.setReal([input_vr], [value])
+            instance.step(k * 1e-3, 1e-3)
+        return instance.slave.getReal([output_vr])[0]
+    finally:
+        instance.free()
+
+
+def _fatal(proc) -> str:
+    """The last fmi2Fatal message of a run whose fmi2Instantiate returned NULL."""
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert proc.stdout.endswith("fmi2Instantiate returned NULL\n")
+    return [x for x in proc.stdout.splitlines() if x.startswith("[4] ")][-1]
 
 
 def _placeholders() -> list[str]:
     return [line.removeprefix("export ") for line in HOST_ENVIRONMENT_TEMPLATE]
 
 
-def test_without_libpython_the_shim_says_what_to_preload(c_host, all_fmus):
-    proc = _run(c_host, all_fmus["csmc"], _bare_env())
-    assert proc.returncode == 1, proc.stdout + proc.stderr
-    (line,) = [x for x in proc.stdout.splitlines() if x.startswith("[4] ")]
-    assert "cannot load the pythonfmu runtime" in line
-    assert "libpython is not loaded in this process" in line
+#: Per FMU: the input driven, its value, the output read after 20 steps of 1 ms.
+_DRIVEN = {
+    "plant": ("tau", 1.0, "theta"),
+    "csmc": ("theta", 0.1, "tau"),
+    "fsmc": ("theta", 0.1, "tau"),
+    "observer": ("theta", 0.1, "theta_hat"),
+    "encoder": ("theta", 0.1, "theta_measured"),
+}
+
+
+@pytest.mark.parametrize("key", sorted(_DRIVEN))
+def test_with_no_environment_lines_a_c_host_runs_every_fmu_as_fmpy_does(
+        c_host, all_fmus, descriptions, key):
+    """No LD_PRELOAD, no PYTHONPATH: each FMU instantiates, steps 20 times with one
+    input held and gives exactly the output fmpy gives for the same calls; the host's
+    environment is left as it was."""
+    name_in, value, name_out = _DRIVEN[key]
+    variables = {v.name: v.valueReference for v in descriptions[key].modelVariables}
+    vr_in, vr_out = variables[name_in], variables[name_out]
+    proc = _run(c_host, all_fmus[key], _bare_env(), str(vr_in), str(value), str(vr_out), "20")
+    got, status = _output(proc)
+    assert status == 0, proc.stdout
+    assert "[4]" not in proc.stdout and "[3]" not in proc.stdout
+    assert "PYTHONPATH after instantiation: (unset)" in proc.stdout
+    want = _through_fmpy(all_fmus[key], key, vr_in, value, vr_out, 20)
+    assert got == want
+    if key == "plant":
+        assert want > 0.0  # 1 N m for 20 ms turns the hub forward
+    elif key == "encoder":
+        assert abs(want - 0.1) <= 2 * 3.141592653589793 / 4096  # one 12-bit count
+    elif key == "observer":
+        assert 0.0 < want < 0.1  # the estimate moves toward the measurement
+    else:
+        assert want != 0.0  # the controller answers the 0.1 rad error
+
+
+def _broken_copy(all_fmus, tmp_path: Path, key: str, libpython: str | None) -> tuple:
+    """The FMU unpacked into a folder with a space, its record naming ``libpython``
+    (None: no record at all): ``(folder, guid, model)``."""
+    archive = open_fmu(all_fmus[key])
+    folder = tmp_path / "an fmu" / key
+    shutil.copytree(archive.unzipdir, folder)
+    record = folder / "resources" / PYTHON_RECORD
+    if libpython is None:
+        record.unlink()
+    else:
+        lines = [f"libpython={libpython}" if line.startswith("libpython=") else line
+                 for line in record.read_text().splitlines()]
+        record.write_text("\n".join(lines) + "\n")
+    return folder, archive.description.guid, archive.model_identifier
+
+
+def test_the_record_names_the_building_pythons_libpython_and_site_packages(all_fmus):
+    import sys
+
+    import numpy
+
+    archive = open_fmu(all_fmus["csmc"])
+    record = dict(line.split("=", 1) for line in
+                  (Path(archive.unzipdir) / "resources" / PYTHON_RECORD).read_text().splitlines()
+                  if not line.startswith("#"))
+    assert record["version"] == f"{sys.version_info.major}.{sys.version_info.minor}"
+    assert Path(record["libpython"]).is_file()
+    assert Path(record["libpython"]).name.startswith(f"libpython{record['version']}")
+    folders = record["pythonpath"].split(":")
+    assert str(Path(numpy.__file__).resolve().parent.parent) in folders
+
+
+def test_a_libpython_override_is_loaded_instead_of_the_recorded_one(c_host, all_fmus,
+                                                                     descriptions, tmp_path):
+    """FLEXLINK_LIBPYTHON (what ``--host-env`` prints) runs an FMU whose recorded
+    libpython is gone; a bogus override falls back to the recorded one."""
+    tau, theta = _plant_vrs(descriptions)
+    folder, guid, model = _broken_copy(all_fmus, tmp_path, "plant", "/nonexistent/libpython.so")
+    lines = dict(line.removeprefix("export ").split("=", 1) for line in host_environment())
+    run = ("1.0", str(theta), "20")
+    got, status = _output(_run_unpacked(
+        c_host, folder, guid, model,
+        _bare_env(**{LIBPYTHON_VARIABLE: lines[LIBPYTHON_VARIABLE]}), str(tau), *run))
+    fallback, fallback_status = _output(_run(
+        c_host, all_fmus["plant"], _bare_env(**{LIBPYTHON_VARIABLE: "/nonexistent/x.so"}),
+        str(tau), *run))
+    want = _through_fmpy(all_fmus["plant"], "plant", tau, 1.0, theta, 20)
+    assert (got, status) == (fallback, fallback_status) == (want, 0)
+
+
+@pytest.mark.parametrize("override", ["bogus", "not-libpython", "unset"])
+@pytest.mark.parametrize("recorded", ["bogus", "missing"])
+def test_with_no_libpython_to_load_the_message_names_what_was_tried(
+        c_host, all_fmus, tmp_path, override, recorded):
+    bogus_record = "/nonexistent/recorded/libpython3.x.so.1.0"
+    folder, guid, model = _broken_copy(all_fmus, tmp_path, "csmc",
+                                       bogus_record if recorded == "bogus" else None)
+    chosen = {"bogus": "/nonexistent/chosen/libpython.so",
+              "not-libpython": ctypes.util.find_library("m")}.get(override)
+    env = _bare_env(**({LIBPYTHON_VARIABLE: chosen} if chosen else {}))
+    line = _fatal(_run_unpacked(c_host, folder, guid, model, env))
+    assert "this FMU runs Python code and no libpython is loaded in this process" in line
+    if override == "unset":
+        assert f"{LIBPYTHON_VARIABLE} is not set" in line
+    else:
+        assert f"{LIBPYTHON_VARIABLE}={chosen}: " in line
+    if override == "not-libpython":
+        assert "not a libpython" in line
+    record = str(folder / "resources" / PYTHON_RECORD)
+    if recorded == "bogus":
+        assert f"the libpython the FMU was built with, {bogus_record} ({record})" in line
+    else:
+        assert f"record of the Python it was built with is missing ({record})" in line
     assert all(text in line for text in _placeholders())  # the same lines as the docs
     assert "`flexlink export --host-env`" in line
-    assert proc.stdout.endswith("fmi2Instantiate returned NULL\n")
 
 
 def test_without_numpy_the_shim_says_what_to_put_on_the_path(c_host, all_fmus, tmp_path):
-    # a Python whose numpy is missing: a numpy package first on the path that fails
-    # to import the way a missing one does
+    # a Python whose numpy is missing: a numpy package first on the host's path that
+    # fails to import the way a missing one does (the host's PYTHONPATH comes first)
     (tmp_path / "numpy").mkdir()
     (tmp_path / "numpy" / "__init__.py").write_text(
         'raise ModuleNotFoundError("No module named \'numpy\'", name="numpy")\n')
-    proc = _run(c_host, all_fmus["csmc"], _host_env(pythonpath_first=tmp_path))
-    assert proc.returncode == 1, proc.stdout + proc.stderr
-    fatal = [x for x in proc.stdout.splitlines() if x.startswith("[4] ")]
-    assert "a Python module this FMU needs is missing" in fatal[-1]
-    assert all(text in fatal[-1] for text in _placeholders())
-    assert proc.stdout.endswith("fmi2Instantiate returned NULL\n")
+    line = _fatal(_run(c_host, all_fmus["csmc"], _bare_env(PYTHONPATH=str(tmp_path))))
+    assert "a Python module this FMU needs is missing" in line
+    assert "the FMU added the site-packages it was built with" in line
+    assert all(text in line for text in _placeholders())
 
 
-def test_with_the_host_environment_a_c_host_runs_the_fmu(c_host, all_fmus, descriptions):
-    """The lines of ``flexlink export --host-env`` are enough: the plant driven by 1 N m
-    for 20 steps from a C host turns exactly as through fmpy."""
-    from flexlink.orchestrator.fmi import FmuInstance
-
+@pytest.mark.parametrize("lines", ["host-env", "ld-preload"])
+def test_with_the_override_lines_a_c_host_runs_the_fmu(c_host, all_fmus, descriptions, lines):
+    """The lines of ``flexlink export --host-env``, or libpython preloaded as before,
+    change nothing: the plant driven by 1 N m for 20 steps turns exactly as through fmpy,
+    and the host's PYTHONPATH is its own again after instantiation."""
     tau, theta = _plant_vrs(descriptions)
-    proc = _run(c_host, all_fmus["plant"], _host_env(), str(tau), "1.0", str(theta), "20")
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    words = proc.stdout.split()
-    got, status = float(words[words.index("output") + 1]), int(words[-1])
+    env = _host_env()
+    if lines == "ld-preload":
+        env["LD_PRELOAD"] = env.pop(LIBPYTHON_VARIABLE)
+    proc = _run(c_host, all_fmus["plant"], env, str(tau), "1.0", str(theta), "20")
+    got, status = _output(proc)
     assert status == 0
-    instance = FmuInstance("plant", open_fmu(all_fmus["plant"]))
-    try:
-        instance.setup(0.0, 1.0)
-        instance.enter_initialization_mode()
-        instance.exit_initialization_mode()
-        for k in range(20):
-            instance.slave.setReal([tau], [1.0])
-            instance.step(k * 1e-3, 1e-3)
-        want = instance.slave.getReal([theta])[0]
-    finally:
-        instance.free()
+    assert f"PYTHONPATH after instantiation: {env['PYTHONPATH']}\n" in proc.stdout
+    want = _through_fmpy(all_fmus["plant"], "plant", tau, 1.0, theta, 20)
     assert want > 0.0
     assert got == want
 
@@ -298,7 +436,7 @@ def threaded_host(tmp_path_factory) -> Path:
 
 def _threaded_run(threaded_host, fmu, descriptions, mode: str, steps: int) -> dict:
     tau, theta = _plant_vrs(descriptions)
-    proc = _run(threaded_host, fmu, _host_env(), str(tau), "1.0", str(theta), str(steps), mode)
+    proc = _run(threaded_host, fmu, _bare_env(), str(tau), "1.0", str(theta), str(steps), mode)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     words = proc.stdout.split()
     return {words[i]: float(words[i + 1]) for i in range(0, len(words), 2)}
@@ -319,7 +457,7 @@ def test_a_host_thread_keeps_one_python_thread_state_and_frees_it_when_it_ends(
     if mode == "pool":
         assert run["during"] == run["before"] + 1  # the worker's state, kept between calls
     tau, theta = _plant_vrs(descriptions)
-    proc = _run(c_host, all_fmus["plant"], _host_env(), str(tau), "1.0", str(theta), "40")
+    proc = _run(c_host, all_fmus["plant"], _bare_env(), str(tau), "1.0", str(theta), "40")
     words = proc.stdout.split()
     assert run["output"] == float(words[words.index("output") + 1]) > 0.0
 
