@@ -10,6 +10,7 @@ Python process (:func:`python_record`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import subprocess
@@ -125,6 +126,7 @@ def python_folders() -> list[str]:
     return folders
 
 
+@functools.cache
 def python_record() -> bytes:
     """What an FMU records of the Python building it (:data:`PYTHON_RECORD`).
 

@@ -169,7 +169,7 @@ typedef struct {
 } PythonRecord;
 
 static PythonRecord record;
-static pthread_mutex_t start_lock = PTHREAD_MUTEX_INITIALIZER; /* instantiation, record, PYTHONPATH */
+static pthread_mutex_t start_lock = PTHREAD_MUTEX_INITIALIZER; /* until Python runs */
 
 /* The local path of a file: URI (file:///p, file:/p, file://localhost/p), percent-decoded. */
 static int uri_path(const char* uri, char* out, size_t size) {
@@ -241,6 +241,11 @@ static void read_record(fmi2String resources) {
 
 static int python_in_process(void) { return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL; }
 
+static int python_running(void) {
+    int (*initialized)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    return initialized && initialized();
+}
+
 /* Load a libpython with its symbols global; 0 and why in `why` if it cannot be or is none. */
 static int load_libpython(const char* path, char* why, size_t size) {
     void* lib = dlopen(path, RTLD_NOW | RTLD_GLOBAL);
@@ -258,7 +263,7 @@ static int load_libpython(const char* path, char* why, size_t size) {
 }
 
 /* Python's symbols in the process: 1 if they are (loaded here if need be); else 0, and
- * what was tried in python_error. The caller holds start_lock. */
+ * what was tried in python_error. The caller holds start_lock (Python is not running). */
 static char python_error[6144];
 
 static int load_python(fmi2String resources) {
@@ -303,8 +308,7 @@ static char added_path[sizeof(record.pythonpath) + 64] = ""; /* what was added, 
 /* Before the runtime starts Python: the recorded site-packages after the host's
  * PYTHONPATH. The caller holds start_lock and calls restore_path after. */
 static void add_recorded_path(fmi2String resources) {
-    int (*initialized)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    if (!initialized || initialized()) return;
+    if (!python_in_process() || python_running()) return;
     read_record(resources);
     if (!record.pythonpath[0] || !recorded_version()) return;
     const char* old = getenv("PYTHONPATH");
@@ -749,22 +753,26 @@ const char* fmi2GetVersion(void) { return fmi2Version; }
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                               fmi2String resources, const fmi2CallbackFunctions* functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
-    pthread_mutex_lock(&start_lock);
+    /* Until Python runs: one start at a time. Not after, when a host could hold the GIL
+     * while it waits for this lock and another instantiation holds the lock while it
+     * waits for the GIL. */
+    int starting = !python_running();
+    if (starting) pthread_mutex_lock(&start_lock);
     if (!load_python(resources)) {
-        pthread_mutex_unlock(&start_lock);
+        if (starting) pthread_mutex_unlock(&start_lock);
         HOST_LOG("this FMU runs Python code and no libpython is loaded in this process; "
                  "none could be loaded: %s. Set %s", python_error, HOST_ENVIRONMENT);
         return NULL;
     }
     if (!load_inner()) {
-        pthread_mutex_unlock(&start_lock);
+        if (starting) pthread_mutex_unlock(&start_lock);
         HOST_LOG("cannot load the pythonfmu runtime next to this binary (%s); this FMU runs "
                  "Python code: set %s", load_error, HOST_ENVIRONMENT);
         return NULL;
     }
     Shim* s = (Shim*)calloc(1, sizeof(Shim));
     if (!s) {
-        pthread_mutex_unlock(&start_lock);
+        if (starting) pthread_mutex_unlock(&start_lock);
         return NULL;
     }
     if (functions) s->user = *functions;
@@ -772,11 +780,13 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     s->callbacks.logger = shim_logger;
     s->callbacks.componentEnvironment = s;
     s->user_logging = loggingOn;
-    add_recorded_path(resources);
+    if (starting) add_recorded_path(resources);
     /* Logging stays on inside so that error messages always reach the shim. */
     s->inner = inner_fmi2Instantiate(name, type, guid, resources, &s->callbacks, visible, fmi2True);
-    restore_path();
-    pthread_mutex_unlock(&start_lock);
+    if (starting) {
+        restore_path();
+        pthread_mutex_unlock(&start_lock);
+    }
     if (!s->inner) {
         if (s->module_missing && s->user.logger)
             s->user.logger(s->user.componentEnvironment, name, fmi2Fatal, "logStatusFatal",

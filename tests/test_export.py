@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
 import numpy as np
 import pytest
 from flexlink.fmus.build import FMU_SPECS
@@ -170,6 +175,87 @@ def test_ssp_runs_in_libcosim(ssp_case):
     np.testing.assert_allclose(got.time, want.time, rtol=0, atol=1e-12)
     _assert_close(got, want, want.columns, (slice(1, None), slice(1, None)), 1e-9)
     _assert_gauss_seidel_band(got, ssp_case["gauss_seidel"], (slice(1, None), slice(1, None)))
+
+
+_LIBCOSIM_HOST = r"""
+#include <dlfcn.h>
+#include <stdbool.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef struct cosim_execution_s cosim_execution;
+typedef struct cosim_observer_s cosim_observer;
+typedef struct { char name[1024]; int index; } cosim_slave_info;
+cosim_execution* cosim_ssp_fixed_step_execution_create(const char*, bool, int64_t, int64_t);
+cosim_observer* cosim_last_value_observer_create(void);
+int cosim_execution_add_observer(cosim_execution*, cosim_observer*);
+int cosim_execution_step(cosim_execution*, int64_t);
+int cosim_execution_get_num_slaves(cosim_execution*);
+int cosim_execution_get_slave_infos(cosim_execution*, cosim_slave_info*, size_t);
+int cosim_observer_slave_get_real(cosim_observer*, int, const uint32_t*, size_t, double*);
+const char* cosim_last_error_message(void);
+
+/* host SSP STEP_NS STEPS SLAVE VR: that slave's output after each step */
+int main(int argc, char** argv) {
+    printf("python before %d\n", dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL);
+    cosim_execution* e = cosim_ssp_fixed_step_execution_create(argv[1], false, 0,
+                                                               atoll(argv[2]));
+    if (!e) { printf("failed: %s\n", cosim_last_error_message()); return 1; }
+    cosim_observer* o = cosim_last_value_observer_create();
+    cosim_execution_add_observer(e, o);
+    cosim_slave_info infos[16];
+    int n = cosim_execution_get_num_slaves(e), slave = -1;
+    cosim_execution_get_slave_infos(e, infos, (size_t)n);
+    for (int i = 0; i < n; i++) if (!strcmp(infos[i].name, argv[4])) slave = infos[i].index;
+    uint32_t vr = (uint32_t)atoi(argv[5]);
+    for (long k = 0; k < atol(argv[3]); k++) {
+        double y;
+        if (cosim_execution_step(e, 1) || cosim_observer_slave_get_real(o, slave, &vr, 1, &y)) {
+            printf("failed: %s\n", cosim_last_error_message());
+            return 1;
+        }
+        printf("y %.17g\n", y);
+    }
+    printf("python after %d\n", dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL);
+    return 0;
+}
+"""
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+def test_libcosim_in_a_c_program_runs_the_ssp_with_no_environment_lines(ssp_case, all_fmus,
+                                                                        tmp_path):
+    """libcosim's C library, linked into a C program started with no LD_PRELOAD and no
+    PYTHONPATH (no Python in the process until the FMUs load it), runs the SSP exactly as
+    libcosim through libcosimpy in this Python process."""
+    libcosimpy = pytest.importorskip("libcosimpy")
+    import fmpy
+
+    from flexlink.export import simulate_ssp_libcosim
+
+    lib = Path(libcosimpy.__file__).parent / "libcosimc"
+    (tmp_path / "host.c").write_text(_LIBCOSIM_HOST)
+    subprocess.run(["cc", "-O1", "-o", str(tmp_path / "host"), str(tmp_path / "host.c"),
+                    f"-L{lib}", "-lcosimc", f"-Wl,-rpath,{lib}", "-ldl"],
+                   check=True, capture_output=True)
+    theta = {v.name: v.valueReference for v in fmpy.read_model_description(
+        str(all_fmus["plant"])).modelVariables}["theta"]
+    steps = int(round(SSP_STOP / SSP_STEP))
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("LD_PRELOAD", "PYTHONPATH", "FLEXLINK_LIBPYTHON")}
+    proc = subprocess.run([str(tmp_path / "host"), str(ssp_case["ssp"]),
+                           str(int(round(SSP_STEP * 1e9))), str(steps), "plant", str(theta)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    lines = [x for x in proc.stdout.splitlines() if x.startswith(("python ", "y "))]
+    assert (lines[0], lines[-1]) == ("python before 0", "python after 1")
+    got = np.array([float(x.removeprefix("y ")) for x in lines[1:-1]])
+    want = simulate_ssp_libcosim(ssp_case["ssp"], SSP_STEP, SSP_STOP).column("plant.theta")
+    assert len(got) == steps == len(want) - 1
+    assert np.abs(want).max() > 0.1  # the hub turns
+    np.testing.assert_array_equal(got, want[1:])
 
 
 def test_jacobi_delay_destabilises_the_loop_at_1ms(all_fmus):
