@@ -292,36 +292,45 @@ static int load_python(fmi2String resources) {
     return 0;
 }
 
-/* Does Py_GetVersion() ("3.11.7 (main, ...)") begin with the recorded "3.11"? */
-static int recorded_version(void) {
-    const char* (*version)(void) = (const char* (*)(void))dlsym(RTLD_DEFAULT, "Py_GetVersion");
-    size_t n = strlen(record.version);
-    if (!version || !n) return 0;
-    const char* v = version();
-    return v && !strncmp(v, record.version, n) && v[n] == '.';
-}
-
 static char* saved_path = NULL;
 static int path_changed = 0, path_existed = 0;
-static char added_path[sizeof(record.pythonpath) + 64] = ""; /* what was added, for messages */
+/* For a failed import's message: what was put on the path, or why nothing was. */
+static char path_note[sizeof(record.pythonpath) + 256] = "";
 
 /* Before the runtime starts Python: the recorded site-packages after the host's
- * PYTHONPATH. The caller holds start_lock and calls restore_path after. */
+ * PYTHONPATH, for a Python of the recorded version. The caller holds start_lock and
+ * calls restore_path after. */
 static void add_recorded_path(fmi2String resources) {
     if (!python_in_process() || python_running()) return;
     read_record(resources);
-    if (!record.pythonpath[0] || !recorded_version()) return;
+    if (!record.pythonpath[0]) {
+        snprintf(path_note, sizeof(path_note), "the FMU records no site-packages (%.1024s)",
+                 record.file[0] ? record.file : PYTHON_RECORD);
+        return;
+    }
+    const char* (*version)(void) = (const char* (*)(void))dlsym(RTLD_DEFAULT, "Py_GetVersion");
+    const char* loaded = version ? version() : NULL;
+    size_t n = strlen(record.version);
+    if (!loaded || !n || strncmp(loaded, record.version, n) || loaded[n] != '.') {
+        char short_version[32] = "";
+        if (loaded) sscanf(loaded, "%31s", short_version);
+        snprintf(path_note, sizeof(path_note), "the site-packages of the Python %s the FMU "
+                 "was built with were not added to the path of this Python %s",
+                 record.version, short_version[0] ? short_version : "(of unknown version)");
+        return;
+    }
     const char* old = getenv("PYTHONPATH");
-    size_t n = (old ? strlen(old) + 1 : 0) + strlen(record.pythonpath) + 1;
-    char* value = (char*)malloc(n);
+    size_t size = (old ? strlen(old) + 1 : 0) + strlen(record.pythonpath) + 1;
+    char* value = (char*)malloc(size);
     if (!value) return;
-    snprintf(value, n, "%s%s%s", old && *old ? old : "", old && *old ? ":" : "",
+    snprintf(value, size, "%s%s%s", old && *old ? old : "", old && *old ? ":" : "",
              record.pythonpath);
     path_existed = old != NULL;
     saved_path = old ? strdup(old) : NULL;
     if (setenv("PYTHONPATH", value, 1) == 0) {
         path_changed = 1;
-        snprintf(added_path, sizeof(added_path), "%s", record.pythonpath);
+        snprintf(path_note, sizeof(path_note), "the FMU added the site-packages it was built "
+                 "with, %s", record.pythonpath);
     }
     free(value);
 }
@@ -791,11 +800,8 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         if (s->module_missing && s->user.logger)
             s->user.logger(s->user.componentEnvironment, name, fmi2Fatal, "logStatusFatal",
                            "a Python module this FMU needs is missing in the host's Python "
-                           "(numpy, scipy and pythonfmu must be importable; %s%s): set %s",
-                           added_path[0] ? "the FMU added the site-packages it was built with, "
-                                         : "the site-packages the FMU was built with were not "
-                                           "added: the Python is not the one it was built with",
-                           added_path, HOST_ENVIRONMENT);
+                           "(numpy, scipy and pythonfmu must be importable%s%s): set %s",
+                           path_note[0] ? "; " : "", path_note, HOST_ENVIRONMENT);
         free(s);
         return NULL;
     }

@@ -292,6 +292,35 @@ def test_without_numpy_the_shim_says_what_to_put_on_the_path(c_host, all_fmus, t
     assert all(text in line for text in _placeholders())
 
 
+def _other_version_libpython() -> Path | None:
+    """A shared libpython of another Python 3 version beside this one's (pyenv's layout)."""
+    import sys
+    import sysconfig
+
+    mine = sysconfig.get_config_var("INSTSONAME")
+    for lib in sorted(Path(sys.base_prefix).parent.glob("3.*/lib/libpython3.*.so.1.0")):
+        if lib.name != mine and lib.resolve().parent.parent != Path(sys.base_prefix).resolve():
+            return lib
+    return None
+
+
+def test_another_pythons_libpython_gets_no_recorded_site_packages(c_host, all_fmus):
+    """The recorded site-packages hold compiled modules of the building Python's version:
+    for a libpython of another version they are not put on its path, and the message
+    says so and names both versions."""
+    import sys
+
+    other = _other_version_libpython()
+    if other is None:
+        pytest.skip("no libpython of another Python version on this machine")
+    line = _fatal(_run(c_host, all_fmus["csmc"], _bare_env(**{LIBPYTHON_VARIABLE: str(other)})))
+    assert "a Python module this FMU needs is missing" in line
+    mine = f"{sys.version_info.major}.{sys.version_info.minor}"
+    assert (f"the site-packages of the Python {mine} the FMU was built with were not added "
+            f"to the path of this Python {other.name.removeprefix('libpython').split('.so')[0]}."
+            in line), line
+
+
 @pytest.mark.parametrize("lines", ["host-env", "ld-preload"])
 def test_with_the_override_lines_a_c_host_runs_the_fmu(c_host, all_fmus, descriptions, lines):
     """The lines of ``flexlink export --host-env``, or libpython preloaded as before,
