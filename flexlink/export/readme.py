@@ -110,8 +110,8 @@ def readme_text(spec, models: dict[str, str], ssp_name: str, master: str,
         "",
         "The FMUs run Python code (`needsExecutionTool=\"true\"`): CPython 3.11 or newer, "
         "built with a shared libpython, with numpy, scipy and pythonfmu importable. Each FMU "
-        "records the Python that built it and loads it itself, so any host (libcosim's "
-        "`cosim`, fmuCheck, fmusim, a C/C++ or vendor tool) runs them with no environment "
+        "records the Python that built it and loads it itself, so a host that is not a Python "
+        "process (libcosim's `cosim`, a C/C++ or vendor tool) runs them with no environment "
         "lines on the machine that exported them. The two lines below are optional "
         "overrides, for another Python or another machine:",
         "",
