@@ -11,7 +11,6 @@ FMUs are freed).
 from __future__ import annotations
 
 import sys
-import time
 from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
@@ -59,34 +58,22 @@ class Recorder(Observer):
 
 
 class ProgressBar(Observer):
-    """A one-line progress bar on a terminal (silent elsewhere and for short runs)."""
+    """The run's progress bar (:class:`~flexlink.orchestrator.progress.TerminalBar`):
+    on a terminal only, and only for a run that lasts longer than ``delay`` seconds."""
 
-    def __init__(self, stream: TextIO | None = None, delay: float = 1.0, width: int = 30) -> None:
+    def __init__(self, stream: TextIO | None = None, delay: float = 1.0) -> None:
         self.stream = stream or sys.stderr
         self.delay = delay
-        self.width = width
+        self.bar = None
 
     def start(self, columns, grid):
-        self.total = len(grid)
-        self.done = 0
-        self.started = time.perf_counter()
-        self.shown = False
-        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
+        from .progress import TerminalBar
+
+        self.bar = TerminalBar(self.stream, total=len(grid), delay=self.delay)
 
     def block(self, times, values):
-        self.done += len(times)
-        if self.enabled and time.perf_counter() - self.started >= self.delay:
-            self._show()
+        self.bar.advance(len(times))
 
     def finish(self, result):
-        if self.shown:
-            self._show()
-            self.stream.write("\n")
-            self.stream.flush()
-
-    def _show(self) -> None:
-        filled = int(self.width * self.done / max(self.total, 1))
-        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] "
-                          f"{100 * self.done / max(self.total, 1):5.1f}%")
-        self.stream.flush()
-        self.shown = True
+        if self.bar is not None:
+            self.bar.close()

@@ -4,6 +4,7 @@ run in-process with reused FMU instances, the folder's rows and resume."""
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import signal
@@ -328,10 +329,21 @@ def test_the_progress_line_counts_and_estimates():
     meter.update(_row(0))
     meter.update(_row(1, status="failed"))
     line = meter.line()
-    assert "3/4 points" in line and "1 failed" in line and "1 resumed" in line
-    assert "ETA 0:00:0" in line
+    assert "3/4 points, 1 failed, 1 resumed" in line
+    assert "ETA 00:0" in line  # two points in well under ten seconds: one more to come
+    meter.say("a worker was lost")
     meter.close()
-    assert screen[-1] == "\n"
+    drawn = "".join(screen)
+    assert "\ra worker was lost\n" in drawn and drawn.endswith("\n")
+
+
+def test_no_bar_is_drawn_off_a_terminal():
+    screen = io.StringIO()
+    meter = SweepProgress(screen, total=2)
+    meter.update(_row(0))
+    meter.say("a worker was lost")
+    meter.close()
+    assert screen.getvalue() == "a worker was lost\n" and meter.line() == ""
 
 
 def test_word_valued_axes_read_words():
