@@ -252,7 +252,7 @@ def simulate(*, controller: str | None = None, states: str | None = None,
              system: Mapping[str, Any] | SystemSpec | None = None,
              design: str | None = None,
              out: str | os.PathLike | None = None, rerun: str = "off",
-             max_output: float = MAX_OUTPUT) -> SimulationResult:
+             max_output: float = MAX_OUTPUT, parquet: bool = False) -> SimulationResult:
     """Run the closed loop once, as ``flexlink cosim run`` does.
 
     Parameters
@@ -295,6 +295,8 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         or ``"connect=URL"`` (``--rerun``).
     max_output : float
         Refuse a run whose results would exceed this many bytes (with ``out``).
+    parquet : bool
+        Also write ``results.parquet`` into ``out`` (``--parquet``; needs ``out``).
 
     Returns
     -------
@@ -341,6 +343,11 @@ def simulate(*, controller: str | None = None, states: str | None = None,
     if mode == "save" and out is None:
         problems.append("rerun='save' writes run.rrd into the run folder: give out=FOLDER "
                         "(or rerun='spawn')")
+    if not isinstance(parquet, bool):
+        problems.append(f"parquet={shown(parquet)}: must be True or False")
+    elif parquet and out is None:
+        problems.append("parquet=True writes results.parquet into the run folder: give "
+                        "out=FOLDER")
     if isinstance(max_output, bool) or not isinstance(max_output, (int, float)) \
             or not (math.isfinite(max_output) and max_output > 0):
         problems.append(f"max_output={shown(max_output)}: must be a positive number of bytes")
@@ -357,8 +364,8 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         with tempfile.TemporaryDirectory(prefix="flexlink-simulate-") as tmp:
             return _from_folder(run_in_folder(sim, Path(tmp) / "run", mode, url,
                                               max_output=max_output), sim.spec, keep=False)
-    return _from_folder(run_in_folder(sim, Path(out), mode, url, max_output=max_output),
-                        sim.spec, keep=True)
+    return _from_folder(run_in_folder(sim, Path(out), mode, url, max_output=max_output,
+                                      parquet=parquet), sim.spec, keep=True)
 
 
 def _from_folder(outcome: JobOutcome, spec: SystemSpec, keep: bool) -> SimulationResult:

@@ -30,22 +30,24 @@ __all__ = ["cosim_run", "what_ran", "settling_text", "size_problem", "output_siz
               metavar="save|spawn|connect[=URL]|off", help="Where to stream the signals.")
 @click.option("--max-output", type=float, default=MAX_OUTPUT, show_default=True,
               help="Refuse a run whose results would exceed this many bytes.")
+@click.option("--parquet", is_flag=True,
+              help="Also write results.parquet (the results.csv table, by pyarrow).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object.")
-def cosim_run(out_dir, rerun, max_output, as_json, **scenario) -> None:
+def cosim_run(out_dir, rerun, max_output, parquet, as_json, **scenario) -> None:
     """Run the closed loop (a preset of the paper's scenarios, or --config FILE)."""
     from flexlink.orchestrator.stopping import exit_command, for_command
 
     stop_request, scope = for_command()
     with scope:
         exit_command(_run(options_from(**scenario), out_dir, rerun, max_output, as_json,
-                          stop_request))
+                          stop_request, parquet))
 
 
 def _warn(message: str) -> None:
     click.echo(f"Warning: {message}", err=True)
 
 
-def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
+def _run(options, out_dir, rerun, max_output, as_json, stop_request, parquet=False) -> int:
     import json
 
     from flexlink.orchestrator import rerun_process
@@ -81,7 +83,7 @@ def _run(options, out_dir, rerun, max_output, as_json, stop_request) -> int:
     roles = roles_of(sim.spec)
     try:
         outcome = run_in_folder(sim, out_dir, mode, url, stop=stop_request,
-                                max_output=max_output)
+                                max_output=max_output, parquet=parquet)
     except ConfigError as exc:
         fail(str(exc))
     except (ResultsWriteError, OSError) as exc:

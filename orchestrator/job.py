@@ -155,10 +155,12 @@ def run_job(
     progress_stream=None,
     stop: StopRequest | None = None,
     pool: InstancePool | None = None,
+    parquet: bool = False,
 ) -> JobOutcome:
     """Run ``sim`` and write its results into ``out_dir`` (which must exist).
 
-    ``pool`` (see :mod:`~flexlink.orchestrator.pool`) lends the FMU instances.
+    ``pool`` (see :mod:`~flexlink.orchestrator.pool`) lends the FMU instances;
+    ``parquet`` adds ``results.parquet`` (:func:`~flexlink.orchestrator.parquet.write_parquet`).
 
     Raises
     ------
@@ -192,6 +194,14 @@ def run_job(
         writer.close(quiet=True)
         if sink is not None:
             sink.close()
+    if parquet:
+        from .parquet import write_parquet
+
+        try:
+            write_parquet(out_dir / "results.csv", out_dir / "results.parquet")
+        except OSError as exc:
+            raise ResultsWriteError(f"could not write the results into {out_dir}: "
+                                    f"{exc}") from None
     summary = job_summary(sim, summary_observer, result, theta_d, wall_start, stop)
     try:
         (out_dir / "summary.json").write_text(
@@ -203,7 +213,8 @@ def run_job(
 
 def run_in_folder(sim: CoSimulation, out_dir: Path, rerun_mode: str = "off",
                   rerun_url: str | None = None, *, stop: StopRequest | None = None,
-                  max_output: float = MAX_OUTPUT, progress_stream=None) -> JobOutcome:
+                  max_output: float = MAX_OUTPUT, progress_stream=None,
+                  parquet: bool = False) -> JobOutcome:
     """Run ``sim`` into the run folder ``out_dir``, written as a unit
     (:class:`~flexlink.orchestrator.run_folder.RunFolder`): what ``flexlink cosim run``
     does once its options are checked.
@@ -221,6 +232,8 @@ def run_in_folder(sim: CoSimulation, out_dir: Path, rerun_mode: str = "off",
         Refuse a run whose results would exceed this many bytes.
     progress_stream : text stream, optional
         Where the progress bar is drawn (on a terminal only; default stderr).
+    parquet : bool
+        Also write ``results.parquet`` (the same table, by pyarrow).
 
     Returns
     -------
@@ -236,7 +249,8 @@ def run_in_folder(sim: CoSimulation, out_dir: Path, rerun_mode: str = "off",
         The results could not be written; ``out_dir`` holds the previous run.
     """
     out_dir = Path(out_dir)
-    size = size_problem(output_size(len(sim.grid), len(sim.columns), rerun_mode == "save"),
+    size = size_problem(output_size(len(sim.grid), len(sim.columns), rerun_mode == "save",
+                                    parquet),
                         max_output, out_dir,
                         f"{len(sim.grid):,} communication points x {len(sim.columns)} signals")
     if size:
@@ -248,7 +262,8 @@ def run_in_folder(sim: CoSimulation, out_dir: Path, rerun_mode: str = "off",
         raise ConfigError(f"--out {str(out_dir)!r}: cannot be written "
                           f"({exc.strerror or exc})") from None
     try:
-        outcome = run_job(sim, staging, rerun_mode, rerun_url, progress_stream, stop)
+        outcome = run_job(sim, staging, rerun_mode, rerun_url, progress_stream, stop,
+                          parquet=parquet)
         folder.commit()
     except (ResultsWriteError, OSError):
         folder.abandon()

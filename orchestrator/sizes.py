@@ -26,9 +26,11 @@ def human_bytes(n: float) -> str:
     return f"{n:.3g} EB"
 
 
-def output_size(points: int, columns: int, rerun_save: bool) -> int:
-    """Bytes a run's results take, about: ``results.csv`` (and ``run.rrd``)."""
-    return points * (columns + 1) * _CSV_BYTES_PER_VALUE * (2 if rerun_save else 1)
+def output_size(points: int, columns: int, rerun_save: bool, parquet: bool = False) -> int:
+    """Bytes a run's results take, about: ``results.csv`` (and ``run.rrd``, and
+    ``results.parquet``: at most 8 bytes a value, a third of the CSV's)."""
+    csv = points * (columns + 1) * _CSV_BYTES_PER_VALUE
+    return csv * (2 if rerun_save else 1) + (csv // 3 if parquet else 0)
 
 
 def size_problem(estimate: float, limit: float, folder: Path, what: str) -> str | None:

@@ -130,6 +130,9 @@ def test_plot_draws_the_hub_angle_tip_and_torque_of_the_run(cache):
     ({"params": {"arm.mass": 1.0}}, "params arm.mass: unknown instance 'arm'"),
     ({"rerun": "save"}, "rerun='save' writes run.rrd into the run folder: give out=FOLDER"),
     ({"rerun": "loud"}, "rerun='loud': allowed: save, spawn, connect, connect=URL, off"),
+    ({"parquet": True}, "parquet=True writes results.parquet into the run folder: give "
+                        "out=FOLDER"),
+    ({"parquet": "yes"}, "parquet='yes': must be True or False"),
 ])
 def test_a_bad_argument_is_a_value_error_naming_it(cache, kwargs, named):
     import flexlink
