@@ -56,8 +56,8 @@ from .reproducible_zip import write_zip
 from .table import Variable, number_text
 from .vendoring import ROOT_PACKAGE, module_file, read_index, vendored_modules, write_index
 
-__all__ = ["FmuSpec", "FMU_SPECS", "build_fmu", "build_all", "cached_fmu", "cached_plant_kernel",
-           "model_description_xml", "vendored_modules"]
+__all__ = ["FmuSpec", "FMU_SPECS", "build_fmu", "build_all", "cached_fmu", "cache_folder_name",
+           "cached_plant_kernel", "model_description_xml", "vendored_modules"]
 
 _FMUS_DIR = Path(__file__).resolve().parent
 #: The builder's own sources: they decide an FMU's bytes as much as the vendored ones.
@@ -433,6 +433,13 @@ def build_all(dest_dir: Path, names: list[str] | None = None) -> dict[str, Path]
     return {name: build_fmu(FMU_SPECS[name], dest_dir) for name in chosen}
 
 
+def cache_folder_name(source_hash: str) -> str:
+    """The cache folder of the FMUs built from sources of ``source_hash`` by this
+    Python: two Pythons sharing a cache each get FMUs that record themselves
+    (:func:`~flexlink.fmus.native.python_record`)."""
+    return hashlib.sha256(source_hash.encode() + python_record()).hexdigest()[:16]
+
+
 def cached_fmu(name: str, cache_dir: Path | None = None) -> Path:
     """Path of the FMU ``name`` built from the current sources, building if needed."""
     if name not in FMU_SPECS:
@@ -440,8 +447,7 @@ def cached_fmu(name: str, cache_dir: Path | None = None) -> Path:
     spec = FMU_SPECS[name]
     root = (cache_dir or default_cache_dir()) / "fmus"
     source_hash = spec.source_hash(index=root / "vendored-modules.json")
-    # two Pythons sharing a cache each get FMUs that record themselves
-    folder = root / hashlib.sha256(source_hash.encode() + python_record()).hexdigest()[:16]
+    folder = root / cache_folder_name(source_hash)
     target = folder / f"{spec.model_identifier}.fmu"
     if not target.exists():
         # 3 to 6 s an FMU, once per version of the sources: said, not silent

@@ -112,15 +112,22 @@ def shared_libpython() -> Path | None:
 
 
 def python_folders() -> list[str]:
-    """The ``site-packages`` folders holding numpy, scipy and pythonfmu for this Python."""
-    from importlib.util import find_spec
+    """The ``site-packages`` folders holding numpy, scipy and pythonfmu for this Python.
+
+    Found from the installed distributions' metadata, not from ``sys.path``: in a
+    process that has loaded an FMU, pythonfmu's runtime has put the FMU's
+    ``resources/`` (with a copy of pythonfmu, without its binaries) ahead of
+    site-packages, and an import search would find that copy.
+    """
+    from importlib.metadata import PackageNotFoundError, distribution
 
     folders: list[str] = []
     for name in ("numpy", "scipy", "pythonfmu"):
-        spec = find_spec(name)  # where it is, without importing it (scipy takes 0.1 s)
-        if spec is None or not spec.origin:
-            raise RuntimeError(f"{name} is not installed in this Python ({sys.executable})")
-        folder = str(Path(spec.origin).resolve().parent.parent)
+        try:  # where it is, without importing it (scipy takes 0.1 s)
+            folder = str(Path(distribution(name).locate_file("")).resolve())
+        except PackageNotFoundError:
+            raise RuntimeError(f"{name} is not installed in this Python "
+                               f"({sys.executable})") from None
         if folder not in folders:
             folders.append(folder)
     return folders

@@ -127,3 +127,23 @@ def test_a_first_use_build_says_so_on_stderr_and_a_cached_fmu_says_nothing(tmp_p
     assert re.search(r" done in \d+\.\d s\n$", err)
     assert cached_fmu("csmc", tmp_path) == path
     assert capsys.readouterr().err == ""
+
+
+def test_the_recorded_folders_ignore_an_fmus_copy_of_pythonfmu_on_the_path(tmp_path,
+                                                                           monkeypatch):
+    """A process that has loaded an FMU has its resources (with pythonfmu's Python files,
+    not its binaries) first on sys.path: the record, and so the cache folder, must not
+    follow it (a worker would build FMUs without a binary)."""
+    import importlib
+
+    from flexlink.fmus.native import python_folders
+
+    before = python_folders()
+    fake = tmp_path / "resources" / "pythonfmu"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path / "resources"))
+    monkeypatch.delitem(sys.modules, "pythonfmu", raising=False)
+    importlib.invalidate_caches()
+    assert python_folders() == before
+    assert str(tmp_path) not in " ".join(before)

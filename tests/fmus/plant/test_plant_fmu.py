@@ -169,10 +169,12 @@ def test_two_instances_are_independent(plant_fmu):
 
 
 def test_cache_is_keyed_by_the_sources(fmu_cache, plant_fmu):
-    from flexlink.fmus.build import cached_fmu
+    from flexlink.fmus.build import cache_folder_name, cached_fmu
 
     spec = FMU_SPECS["plant"]
-    assert spec.source_hash()[:16] in str(plant_fmu)  # a source change means a new build
+    assert plant_fmu.parent.name == cache_folder_name(spec.source_hash())
+    # a source change means a new build
+    assert cache_folder_name(spec.source_hash() + "0") != plant_fmu.parent.name
     before = plant_fmu.stat().st_mtime_ns
     assert cached_fmu("plant", fmu_cache) == plant_fmu  # built once, then reused
     assert plant_fmu.stat().st_mtime_ns == before
