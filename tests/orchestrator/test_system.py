@@ -50,6 +50,15 @@ def test_preset_round_trips_through_toml(tmp_path):
     assert again.to_dict() == spec.to_dict()
 
 
+def test_design_and_uncertainty_are_read_into_their_fields():
+    data = preset("csmc", "true", 2).to_dict()
+    data["design"] = "paper"
+    data["uncertainty"] = {"payload_mass": [0.5, 1.5]}
+    spec = parse_system(data)
+    assert (spec.design, spec.uncertainty) == ("paper", {"payload_mass": [0.5, 1.5]})
+    assert spec.bindings == []
+
+
 def test_preset_wiring_follows_closed_loop_notes():
     spec = preset("fsmc", "observer", 2)
     pairs = {(c.source, c.target) for c in spec.connections}
