@@ -3,9 +3,8 @@
 Two designs, chosen by name (``--design`` on ``cosim run`` and ``sweep``, ``design =``
 in a system TOML):
 
-``robust`` (the default on flexlink's Gauss-Seidel master at the 1 ms step it is
-    made for; elsewhere, e.g. on the Jacobi master, whose validated parameter sets are
-    made for the paper's constants, the default is ``paper``)
+``robust`` (the default at the 1 ms step it is made for, on flexlink's Gauss-Seidel
+    master and on the Jacobi schedule; elsewhere the default is ``paper``)
     holds over the envelope :data:`DEFAULT_ENVELOPE` (Young's modulus 0.8-1.2x,
     payload 0.25-2x of the nominal link). It keeps the paper's laws (CSMC, FSMC with
     its eta-FIS, the Luenberger current estimator) and changes their constants:
@@ -27,10 +26,17 @@ in a system TOML):
     - the observer's poles are slower (the estimate then follows the true link's
       hub motion, not the nominal model's).
 
+    Each master has its own gains (:meth:`Design.parameters_for`): on the Jacobi
+    schedule the validated parameter set's predictions (the controllers'
+    ``predict_steps``, the observer's ``prediction_estimator``) bridge the step of
+    delay, and the Gauss-Seidel gains then destabilise the plant's second elastic
+    mode (1665 rad/s, 95 degrees of phase per step); the Jacobi gains cancel none of
+    the coupling, damp the mode harder and keep the observer's start-up stage.
+
     The constants were found by maximising the worst-case decay rate of the linear
-    sampled loop (:func:`worst_case_decay`, Gauss-Seidel, two-mode plant, 1 ms) over
-    the envelope's 5 x 4 grid, true states and observer, then checked with the
-    nonlinear sweep ``studies/robustness.toml``.
+    sampled loop (:func:`worst_case_decay`, two-mode plant, 1 ms, on each master)
+    over the envelope's 5 x 4 grid, true states and observer, then checked with the
+    nonlinear sweep ``studies/robustness.toml`` on each master.
 
 ``paper``
     the constants of Chalhoub et al. (2006) as flexlink reproduces the paper
@@ -46,6 +52,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .fmus.observer.luenberger import STARTUP_TIME
 from .physics import LinkParameters
 
 __all__ = ["Envelope", "Design", "DEFAULT_ENVELOPE", "DESIGNS", "DEFAULT_DESIGN",
@@ -138,6 +145,9 @@ class Design:
         The master schedules it is validated on (``None``: any).
     steps : tuple of float
         The communication steps [s] it is validated at (``None``: any).
+    per_master : mapping
+        ``{master: {FMU key: {parameter: value}}}``: on that master these replace
+        ``parameters`` key by key (:meth:`parameters_for`).
     """
 
     name: str
@@ -146,6 +156,14 @@ class Design:
     envelope: Envelope | None = None
     masters: tuple[str, ...] | None = None
     steps: tuple[float, ...] | None = None
+    per_master: Mapping[str, Mapping[str, Mapping[str, Any]]] = field(default_factory=dict)
+
+    def parameters_for(self, master: str) -> dict[str, dict[str, Any]]:
+        """``{FMU key: {parameter: value}}`` of the design on ``master``."""
+        merged = {key: dict(values) for key, values in self.parameters.items()}
+        for key, values in self.per_master.get(master, {}).items():
+            merged.setdefault(key, {}).update(values)
+        return merged
 
     def validated_for(self, master: str, step: float) -> bool:
         """Whether the design is validated on ``master`` at ``step``."""
@@ -173,6 +191,22 @@ _ROBUST_LAW = {
     "F3": 60.0,
 }
 
+#: The robust design's law on the Jacobi schedule (with the controllers' one-step
+#: prediction of its parameter set): the second elastic mode, which the prediction on
+#: the one-mode model does not see, takes the Gauss-Seidel gains' radius to 1.11; these
+#: keep 3.8/s of decay over the envelope (:func:`worst_case_decay`, master jacobi).
+_ROBUST_JACOBI_LAW = {
+    **_ROBUST_LAW,
+    "lambda": 78.6,
+    "coupling_scale": 0.0,
+    "modal_damping": 1232.0,
+    "hub_damping": 1494.0,
+    # with no coupling cancelled the nominal link's rigid inertia is a factor of 1; 1.6
+    # leaves the heavy corners margin (0.8x E, 2x payload, observer: 0.048 mm at rest,
+    # 0.14 mm with 1)
+    "rigid_feedforward": 1.6,
+}
+
 DESIGNS: dict[str, Design] = {
     "robust": Design(
         "robust",
@@ -180,17 +214,23 @@ DESIGNS: dict[str, Design] = {
         {"csmc": dict(_ROBUST_LAW), "fsmc": dict(_ROBUST_LAW),
          "observer": {"flex_pole_re": -78.0, "flex_pole_im": 386.7, "rigid_pole_1": -52.8,
                       "rigid_pole_2": -60.4}},
-        DEFAULT_ENVELOPE, ("gauss-seidel",), (1e-3,)),
+        DEFAULT_ENVELOPE, ("gauss-seidel", "jacobi"), (1e-3,),
+        per_master={"jacobi": {
+            "csmc": dict(_ROBUST_JACOBI_LAW), "fsmc": dict(_ROBUST_JACOBI_LAW),
+            "observer": {"flex_pole_re": -196.5, "flex_pole_im": 679.0,
+                         "rigid_pole_1": -63.7, "rigid_pole_2": -63.8,
+                         # the Jacobi set runs without the start-up stage (its poles are
+                         # the paper design's); without it these poles meet the switch-on
+                         # with the prior's error: 1100 N m peaks, not 43
+                         "startup_time": STARTUP_TIME}}}),
     "paper": Design("paper", "the constants of Chalhoub et al. (2006), exact at the nominal "
                              "link only"),
 }
 #: The design a run gets unless it names one (on a master it is validated on).
 DEFAULT_DESIGN = "robust"
-#: The design a run gets where the default design is not validated: the Jacobi
-#: master's validated parameter sets are made for the paper's constants (the robust
-#: design's gains diverge there within 0.1 s with a step of delay), and the robust
-#: design's margin is made for the 1 ms step (linear loop over the envelope, observer:
-#: 2.9/s at 1 ms, 1.2/s at 1.5 ms, unstable at 0.5, 2 and 5 ms).
+#: The design a run gets where the default design is not validated: the robust
+#: design's margin is made for the 1 ms step (linear loop over the envelope,
+#: Gauss-Seidel, observer: 2.9/s at 1 ms, 1.2/s at 1.5 ms, unstable at 0.5, 2 and 5 ms).
 FALLBACK_DESIGN = "paper"
 
 
@@ -214,11 +254,15 @@ def design_named(name: str) -> Design:
         raise ValueError(f"design = {name!r}: allowed: {', '.join(DESIGNS)}") from None
 
 
-def apply_design(spec, design: Design) -> None:
-    """Give every controller and observer instance of ``spec`` the design's parameters,
-    except those the system sets already (a user's explicit value wins)."""
+def apply_design(spec, design: Design, master: str = "gauss-seidel") -> None:
+    """Give every controller and observer instance of ``spec`` the design's parameters
+    on ``master``, except those the system sets already (a user's explicit value wins).
+
+    Run before the master's parameter set is bound: the design's values then win over
+    the set's, which fills in the rest (the Jacobi set's predictions)."""
+    parameters = design.parameters_for(master)
     for instance in spec.instances.values():
-        for name, value in design.parameters.get(instance.fmu, {}).items():
+        for name, value in parameters.get(instance.fmu, {}).items():
             instance.parameters.setdefault(name, value)
 
 
@@ -241,13 +285,15 @@ def outside_envelope(spec, envelope: Envelope) -> list[str]:
 
 def worst_case_decay(design: Design, envelope: Envelope = DEFAULT_ENVELOPE,
                      states: str = "observer", step: float = 1e-3, plant_modes: int = 2,
-                     points: int = 5) -> tuple[float, list[tuple[dict[str, float], float]]]:
+                     points: int = 5, master: str = "gauss-seidel"
+                     ) -> tuple[float, list[tuple[dict[str, float], float]]]:
     """The slowest decay rate [1/s] of the linear sampled loop over the envelope.
 
-    The loop of :func:`flexlink.analysis.analyse` (Gauss-Seidel, inside the boundary
-    layer) with the design's law and observer poles, on the plant at each point of a
-    ``points`` x ``points`` grid spanning the envelope (corners included). Negative:
-    some point is unstable.
+    The loop of :func:`flexlink.analysis.analyse` (on ``master``, inside the boundary
+    layer) with the design's law and observer poles on that master over the
+    parameter set validated for ``master`` at ``step``, as a run binds them (the
+    Jacobi set's predictions), on the plant at each point of a ``points`` x ``points``
+    grid spanning the envelope (corners included). Negative: some point is unstable.
 
     Returns
     -------
@@ -257,9 +303,13 @@ def worst_case_decay(design: Design, envelope: Envelope = DEFAULT_ENVELOPE,
     import numpy as np
 
     from .analysis import LoopDesign, analyse
+    from .orchestrator.parameter_sets import validated_set
 
-    law = dict(design.parameters.get("csmc", {}))
-    observer = dict(design.parameters.get("observer", {}))
+    parameter_set = validated_set(master, step)
+    bound = parameter_set.parameters if parameter_set is not None else {}
+    own = design.parameters_for(master)
+    law = {**bound.get("controller", {}), **own.get("csmc", {})}
+    observer = {**bound.get("observer", {}), **own.get("observer", {})}
     loop = LoopDesign.from_parameters(step, plant_modes, states,
                                       {"controller": law, "observer": observer})
     names = list(envelope.factors)
@@ -268,6 +318,6 @@ def worst_case_decay(design: Design, envelope: Envelope = DEFAULT_ENVELOPE,
             for values in np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(names), -1).T]
     per_point = []
     for plant in grid:
-        result = analyse(loop, "gauss-seidel", plant=plant)
+        result = analyse(loop, master, plant=plant)
         per_point.append((plant, -math.log(result.spectral_radius) / step))
     return min(rate for _, rate in per_point), per_point

@@ -36,10 +36,13 @@ __all__ = ["ParameterSet", "VALIDATED_SETS", "validated_set", "validated_steps",
            "SENSOR_OBSERVER_KIND", "DEFAULT_CAUSES"]
 
 #: The observer kind of a system with a sensor whose observer's ``kind`` is not given
-#: (and no parameter set binds the observer): behind an encoder the Luenberger kind
-#: turns quantisation into torque chatter (27.5 N m RMS at rest behind the 12-bit
-#: default encoder on the default job) where the Kalman kind, told the encoder's
-#: measurement model, stays at 3.2 N m (README, "The loop at rest against the sensor").
+#: (and no parameter set binds the observer's Luenberger poles): behind an encoder the
+#: Luenberger kind turns quantisation into torque chatter (27.5 N m RMS at rest behind
+#: the 12-bit default encoder on the default job) where the Kalman kind, told the
+#: encoder's measurement model, stays at 3.2 N m (README, "The loop at rest against the
+#: sensor"). The paper design on the Jacobi master keeps the set's validated Luenberger
+#: observer; the robust design brings its own poles, and there the Kalman kind keeps the
+#: torque at rest at 1.3-2.3 N m at the envelope's corners (the Luenberger kind: 17-460).
 SENSOR_OBSERVER_KIND = "kalman"
 
 
@@ -143,6 +146,21 @@ def sensor_measurement_model(spec: SystemSpec, roles: dict[str, str]) -> dict[st
     return {"measurement_resolution": resolution(counts), "measurement_noise_std": float(noise)}
 
 
+#: The Luenberger kind's error poles (observer FMU parameters).
+_LUENBERGER_POLES = ("flex_pole_re", "flex_pole_im", "rigid_pole_1", "rigid_pole_2")
+
+
+def _binds_luenberger_poles(parameter_set: ParameterSet | None,
+                            given: Mapping[str, Any]) -> bool:
+    """Whether ``parameter_set`` would give the observer Luenberger poles that ``given``
+    (the instance's parameters so far: the user's, the design's) leaves open: the set's
+    observer is then the one validated, and it is the Luenberger kind."""
+    if parameter_set is None:
+        return False
+    observer = parameter_set.parameters.get("observer", {})
+    return any(name in observer and name not in given for name in _LUENBERGER_POLES)
+
+
 #: What :func:`bind_set` names as the cause of a binding when the caller does not say
 #: which option it was: the sensor, the step, the parameter set (by cause).
 DEFAULT_CAUSES = {"sensor": "the sensor", "step": "the step", "set": "the parameter set"}
@@ -152,9 +170,9 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
              causes: Mapping[str, str] | None = None) -> list[Binding]:
     """Set the set's parameters on the instances that play each role, the observer's
     ``communication_step`` to the experiment's step (its gain at the start) and, behind
-    a sensor, the observer's kind (:data:`SENSOR_OBSERVER_KIND` unless given or bound by
-    the set) and a Kalman observer's measurement model from the encoder's parameters
-    (:func:`sensor_measurement_model`).
+    a sensor, the observer's kind (:data:`SENSOR_OBSERVER_KIND` unless given or the set
+    binds the observer's Luenberger poles) and a Kalman observer's measurement model
+    from the encoder's parameters (:func:`sensor_measurement_model`).
 
     Parameters already given in ``spec`` win over the set (a user's explicit choice).
 
@@ -187,7 +205,7 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
     if "observer" in roles:
         observer = spec.instances[roles["observer"]]
         if ("sensor" in roles and "kind" not in observer.parameters
-                and (parameter_set is None or "observer" not in parameter_set.parameters)):
+                and not _binds_luenberger_poles(parameter_set, observer.parameters)):
             observer.parameters["kind"] = SENSOR_OBSERVER_KIND
             made.append(Binding(observer.name, "kind", SENSOR_OBSERVER_KIND, named["sensor"]))
         wanted["observer", "communication_step"] = (spec.step, "step")

@@ -245,15 +245,6 @@ def build_system(options: ScenarioOptions,
             found.append(f"--grid {inst}.{name}: unknown instance {inst!r}; known: "
                          f"{', '.join(sorted(spec.instances))}")
     master = options.master
-    parameter_set = validated_set(master, spec.step)
-    if parameter_set is None and master != DEFAULT_SCENARIO.master and warn is not None:
-        warn(f"no parameter set is validated for the {master} master at step "
-             f"{spec.step:g} s (validated steps: {validated_steps_text(master)}); running "
-             "the FMUs' defaults")
-    try:
-        bind_set(spec, roles_of(spec), parameter_set, _binding_causes(options, spec))
-    except ConfigError as exc:
-        found.extend(exc.problems)
     from ..designs import (
         apply_design,
         default_design_for,
@@ -264,10 +255,20 @@ def build_system(options: ScenarioOptions,
 
     spec.design = options.design or spec.design or default_design_for(master, spec.step)
     design = design_named(spec.design)
-    apply_design(spec, design)
+    # before the parameter set: the design's values for this master win over the set's
+    apply_design(spec, design, master)
     if not design.validated_for(master, spec.step) and warn is not None:
         warn(f"the {design.name} design is validated on {design.validity()} only, not on "
              f"the {master} master at {spec.step:g} s")
+    parameter_set = validated_set(master, spec.step)
+    if parameter_set is None and master != DEFAULT_SCENARIO.master and warn is not None:
+        warn(f"no parameter set is validated for the {master} master at step "
+             f"{spec.step:g} s (validated steps: {validated_steps_text(master)}); running "
+             "the FMUs' defaults")
+    try:
+        bind_set(spec, roles_of(spec), parameter_set, _binding_causes(options, spec))
+    except ConfigError as exc:
+        found.extend(exc.problems)
     if design.envelope is not None and warn is not None:
         for sentence in outside_envelope(spec, design.envelope):
             warn(f"{sentence}: the {design.name} design is not made for it")

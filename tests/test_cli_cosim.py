@@ -431,13 +431,15 @@ def test_a_step_beyond_the_observer_design_is_exit_2_naming_the_step(fmu_cache, 
 
 # ------------------------------------------------------------- say what ran
 def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache, tmp_path):
-    """--master jacobi binds its validated set (7 parameters, the table's values) and the
-    step binds the observer's communication_step: the printed summary opens with the
-    header and one line per binding; --json and summary.json hold the same."""
+    """--master jacobi binds its validated set (7 parameters, the table's values, under the
+    paper design, which sets none of them) and the step binds the observer's
+    communication_step: the printed summary opens with the header and one line per
+    binding; --json and summary.json hold the same."""
     from flexlink.orchestrator.parameter_sets import validated_set
 
     out = tmp_path / "d"
-    proc = _cosim(fmu_cache, out, "--master", "jacobi", "--stop", "0.05", "--rerun", "off")
+    proc = _cosim(fmu_cache, out, "--master", "jacobi", "--design", "paper", "--stop", "0.05",
+                  "--rerun", "off")
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0] == ("ran: controller fsmc, states observer, plant modes 2, sensor ideal, "
@@ -462,8 +464,8 @@ def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache
         "observer_kind": "luenberger", "master": "jacobi", "step": 0.001}
     assert {b["parameter"]: b["value"] for b in summary["implicit_parameters"]
             if b["bound_by"] == "--master jacobi"} == expected
-    proc = _cosim(fmu_cache, out, "--master", "jacobi", "--stop", "0.05", "--rerun", "off",
-                  "--json")
+    proc = _cosim(fmu_cache, out, "--master", "jacobi", "--design", "paper", "--stop", "0.05",
+                  "--rerun", "off", "--json")
     assert proc.returncode == 0, proc.stderr
     printed = json.loads(proc.stdout)
     assert printed["implicit_parameters"] == summary["implicit_parameters"]

@@ -16,6 +16,7 @@ from flexlink.designs import (
     DEFAULT_DESIGN,
     DEFAULT_ENVELOPE,
     DESIGNS,
+    Design,
     outside_envelope,
     parse_envelope,
     worst_case_decay,
@@ -51,7 +52,7 @@ def test_the_paper_design_is_unstable_on_a_softer_link(states):
 def _summary(fmu_cache, monkeypatch, **options):
     monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
     spec, found = build_system(ScenarioOptions(**options))
-    sim = prepare_simulation(spec, "gauss-seidel", found)
+    sim = prepare_simulation(spec, options.get("master", "gauss-seidel"), found)
     return spec, summarise_job(sim).summary
 
 
@@ -139,19 +140,96 @@ def test_a_plant_outside_the_envelope_is_warned_about():
     assert math.isclose(DEFAULT_ENVELOPE.bounds("youngs_modulus")[0], 0.8 * E0)
 
 
-def test_the_jacobi_master_and_other_steps_get_the_paper_design_unless_told():
-    """The Jacobi master's validated parameter sets are the paper design's, and the robust
-    design is made for 1 ms; the robust design elsewhere is the user's choice, warned
-    about."""
-    spec, _ = build_system(ScenarioOptions(master="jacobi"))
-    assert spec.design == "paper"
-    assert "coupling_scale" not in spec.instances["controller"].parameters
-    assert spec.instances["controller"].parameters["predict_steps"] == 1  # the set's
-    warnings = []
-    spec, _ = build_system(ScenarioOptions(master="jacobi", design="robust"),
-                           warn=warnings.append)
+def test_the_robust_design_is_the_default_at_1_ms_on_either_master():
+    """On the Jacobi master the robust design brings its Jacobi gains and observer (they
+    win over the parameter set's, which is the paper design's), the set adds its
+    predictions; at other steps the paper design is the default and the robust design
+    the user's choice, warned about."""
+    from flexlink.orchestrator.parameter_sets import validated_set
+
+    spec, _ = build_system(ScenarioOptions(master="jacobi", controller="csmc"))
     assert spec.design == "robust"
-    assert warnings == ["the robust design is validated on the gauss-seidel master at "
-                        "0.001 s only, not on the jacobi master at 0.001 s"]
+    jacobi = DESIGNS["robust"].parameters_for("jacobi")
+    controller = spec.instances["controller"].parameters
+    observer = spec.instances["observer"].parameters
+    assert {k: controller[k] for k in jacobi["csmc"]} == jacobi["csmc"]
+    assert jacobi["csmc"]["lambda"] != DESIGNS["robust"].parameters["csmc"]["lambda"]
+    assert {k: observer[k] for k in jacobi["observer"]} == jacobi["observer"]
+    assert observer["rigid_pole_1"] != validated_set("jacobi", 1e-3).parameters[
+        "observer"]["rigid_pole_1"]
+    assert {b.parameter: b.value for b in spec.bindings if b.option == "--master jacobi"} \
+        == {"predict_steps": 1, "prediction_estimator": True}  # the set's rest
+    assert DESIGNS["robust"].parameters_for("gauss-seidel") == DESIGNS["robust"].parameters
+    paper, _ = build_system(ScenarioOptions(master="jacobi", design="paper"))
+    assert "coupling_scale" not in paper.instances["controller"].parameters
+    assert paper.instances["observer"].parameters["startup_time"] == 0.0  # the set's
     spec, _ = build_system(ScenarioOptions(step=2e-3))
     assert spec.design == "paper"  # the robust margin is made for the 1 ms step
+    warnings = []
+    spec, _ = build_system(ScenarioOptions(master="jacobi", step=2e-3, design="robust"),
+                           warn=warnings.append)
+    assert spec.design == "robust"
+    assert ("the robust design is validated on the gauss-seidel, jacobi master at 0.001 s "
+            "only, not on the jacobi master at 0.002 s") in warnings
+
+
+@pytest.mark.parametrize("states", ["true", "observer"])
+def test_the_robust_design_keeps_a_stability_margin_on_the_jacobi_schedule(states):
+    """Jacobi, with its set's predictions: the robust design's Jacobi gains decay at every
+    point of the 5 x 5 grid by at least 3/s (the optimum found: 4.1/s true states, 3.8/s
+    observer); its Gauss-Seidel gains and the paper's constants with the Jacobi set are
+    unstable at the soft corner (the second elastic mode, the coupling)."""
+    worst, per_point = worst_case_decay(DESIGNS["robust"], states=states, master="jacobi")
+    assert len(per_point) == 25
+    assert worst > 3.0
+    gauss_seidel_gains = Design("gs", "", DESIGNS["robust"].parameters)
+    assert worst_case_decay(gauss_seidel_gains, states=states, master="jacobi",
+                            points=2)[0] < 0.0
+    paper, per_point = worst_case_decay(DESIGNS["paper"], states=states, master="jacobi",
+                                        points=2)
+    assert paper < 0.0
+    assert min(rate for plant, rate in per_point
+               if plant["youngs_modulus"] == 0.8 * E0) < 0.0
+
+
+@pytest.mark.parametrize("states", ["true", "observer"])
+@pytest.mark.parametrize("corner", CORNERS, ids=lambda c: f"E{c[0]}x-payload{c[1]}x")
+def test_the_robust_design_holds_at_the_envelopes_corners_on_jacobi(fmu_cache, monkeypatch,
+                                                                    corner, states):
+    """As on Gauss-Seidel: 5 s of the default CSMC loop on the Jacobi schedule at each
+    corner holds (the sweep's worst over the grid: 0.049 mm, 0.81 N m rms at rest)."""
+    e, p = corner
+    _, summary = _summary(fmu_cache, monkeypatch, master="jacobi", controller="csmc",
+                          states=states, params=(f"plant.youngs_modulus={e * E0!r}",
+                                                 f"plant.payload_mass={p * PAYLOAD0!r}"))
+    assert summary["status"] == "complete", summary["error"]
+    assert summary["settling_time"] is not None and summary["settling_time"] < 3.0
+    assert summary["rms_tip_deflection_at_rest"] < 1e-4
+    assert summary["rms_torque_at_rest"] < 5.0
+
+
+def test_the_robust_design_on_jacobi_keeps_the_nominal_settling_and_torque(fmu_cache,
+                                                                          monkeypatch):
+    _, robust = _summary(fmu_cache, monkeypatch, master="jacobi", controller="csmc")
+    _, paper = _summary(fmu_cache, monkeypatch, master="jacobi", controller="csmc",
+                        design="paper")
+    assert robust["settling_time"] == pytest.approx(2.7, rel=0.05)
+    assert robust["max_abs_torque"] <= 1.25 * paper["max_abs_torque"]
+
+
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
+@pytest.mark.parametrize("corner", [(0.8, 2.0), (1.2, 0.25)],
+                         ids=lambda c: f"E{c[0]}x-payload{c[1]}x")
+def test_behind_the_encoder_the_torque_at_rest_stays_low(fmu_cache, monkeypatch, master,
+                                                         corner):
+    """The default 12-bit encoder and the Kalman kind it brings, the default design, the
+    observer loop: at most 11 N m rms torque at rest (the sweeps' worst over the grid:
+    2.3 N m on either master; the Luenberger kind on Jacobi: 17 and 460 N m here)."""
+    e, p = corner
+    spec, summary = _summary(fmu_cache, monkeypatch, master=master, controller="csmc",
+                             sensor="encoder",
+                             params=(f"plant.youngs_modulus={e * E0!r}",
+                                     f"plant.payload_mass={p * PAYLOAD0!r}"))
+    assert spec.instances["observer"].parameters["kind"] == "kalman"
+    assert summary["status"] == "complete", summary["error"]
+    assert summary["rms_torque_at_rest"] <= 11.0

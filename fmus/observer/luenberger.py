@@ -58,12 +58,14 @@ import numpy as np
 from ...nominal import DesignModel, ZohPredictor
 from .design import C_THETA, check_poles, place_current_estimator
 
-__all__ = ["LuenbergerCore", "DEFAULT_POLES", "STARTUP_POLES", "LEGACY_POLES"]
+__all__ = ["LuenbergerCore", "DEFAULT_POLES", "STARTUP_POLES", "STARTUP_TIME", "LEGACY_POLES"]
 
 #: Default continuous-time poles [rad/s] of the estimation error (robust stage).
 DEFAULT_POLES = (complex(-196.0, 200.0), complex(-196.0, -200.0), -250.0, -300.0)
 #: Default poles [rad/s] of the start-up stage (before the controller switches on).
 STARTUP_POLES = (complex(-600.0, 300.0), complex(-600.0, -300.0), -700.0, -800.0)
+#: Default end of the start-up stage [s]: the controllers' switch-on ``t_on``.
+STARTUP_TIME = 0.02
 #: The robust poles before the start-up stage existed (``startup_time = 0`` and these
 #: reproduce those runs bit for bit).
 LEGACY_POLES = (complex(-175.0, 303.0), complex(-175.0, -303.0), -250.0, -300.0)

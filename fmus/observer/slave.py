@@ -66,7 +66,7 @@ from ..skeleton import (
     strictly_below,
 )
 from .kalman import KalmanCore, measurement_variance
-from .luenberger import DEFAULT_POLES, STARTUP_POLES, LuenbergerCore
+from .luenberger import DEFAULT_POLES, STARTUP_POLES, STARTUP_TIME, LuenbergerCore
 from .sliding import KBARS, SlidingModeCore, SwitchingBounds
 
 __all__ = ["FlexlinkObserver", "VARIABLES", "DIVERGENCE_BOUND", "ESTIMATE_NAMES", "KINDS",
@@ -129,7 +129,7 @@ VARIABLES = (
              "Luenberger: first rigid error pole (< 0)", "1/s", max=0.0),
     Variable("rigid_pole_2", "parameter", DEFAULT_POLES[3].real,
              "Luenberger: second rigid error pole (< 0)", "1/s", max=0.0),
-    Variable("startup_time", "parameter", 0.02,
+    Variable("startup_time", "parameter", STARTUP_TIME,
              "Luenberger and Kalman: corrections before this time (the controller's t_on) "
              "use the start-up stage's gain; 0: no start-up stage", "s", min=0.0),
     Variable("startup_flex_pole_re", "parameter", STARTUP_POLES[0].real,

@@ -29,7 +29,7 @@ def test_each_binding_names_the_option_as_the_command_line_spells_it():
 
 
 def test_python_spelling_names_the_keyword_arguments():
-    bound = _bound(ScenarioOptions(master="jacobi", spelling="python"))
+    bound = _bound(ScenarioOptions(master="jacobi", design="paper", spelling="python"))
     jacobi = validated_set("jacobi", 1e-3).parameters
     assert bound == {
         "observer.communication_step": (1e-3, "the default step 0.001 s"),
