@@ -281,8 +281,8 @@ def simulate(*, controller: str | None = None, states: str | None = None,
     design : {"robust", "paper"}, optional
         The controllers' and observer's constants (``--design``): ``robust`` holds
         over the uncertainty envelope, ``paper`` is Chalhoub et al.'s. Default: the
-        system's ``design``, else ``robust`` on the Gauss-Seidel master at 1 ms and
-        ``paper`` elsewhere (:func:`flexlink.designs.default_design_for`).
+        system's ``design``, else ``robust`` at 1 ms on either master and ``paper``
+        at other steps (:func:`flexlink.designs.default_design_for`).
     out : path, optional
         Write the run folder there (``config.toml``, ``results.csv``,
         ``summary.json``, ``run.rrd`` with ``rerun="save"``), as a unit, like

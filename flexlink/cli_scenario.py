@@ -64,8 +64,8 @@ def scenario_options(command: Callable) -> Callable:
         click.option("--design", type=click.Choice(list(DESIGNS)), default=None,
                      help="The controllers' and observer's constants: 'robust' holds over "
                           "E 0.8-1.2x and payload 0.25-2x, 'paper' is Chalhoub et al.'s "
-                          f"(default: the --config file's design, else {DEFAULT_DESIGN} on the "
-                          f"gauss-seidel master at 1 ms, {FALLBACK_DESIGN} elsewhere)."),
+                          f"(default: the --config file's design, else {DEFAULT_DESIGN} at "
+                          f"1 ms on either master, {FALLBACK_DESIGN} at other steps)."),
         click.option("--param", "params", multiple=True, metavar="INSTANCE.NAME=VALUE",
                      help="Set a parameter of an instance (repeatable)."),
         click.option("--config", "config", type=click.Path(path_type=Path), default=None,
