@@ -109,6 +109,9 @@ def runs(all_fmus, tmp_path_factory, paper_loop_runs):
     ({}, "gauss-seidel", "kalman"),               # behind an encoder: the quiet kind
     ({"kind": "luenberger"}, "gauss-seidel", "luenberger"),  # the user's choice wins
     ({}, "jacobi", None),                         # the set's validated observer (its default)
+    # poles of its own (the robust design's): the set's Luenberger observer is not in use
+    ({"flex_pole_re": -196.5, "flex_pole_im": 679.0, "rigid_pole_1": -63.7,
+      "rigid_pole_2": -63.8}, "jacobi", "kalman"),
 ])
 def test_the_observer_behind_an_encoder_is_the_kalman_kind_unless_chosen(given, master, kind):
     spec = preset("fsmc", "observer", 2, PAPERS_STEP, STOP, "encoder")
