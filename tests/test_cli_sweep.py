@@ -25,9 +25,10 @@ from flexlink.cli import main
 from tests.orchestrator.listeners import closed_port, dask_processes, http_server, listener
 
 FLEXLINK = [sys.executable, "-m", "flexlink"]
-#: 6 points: both plants x three switching gains; F3 = 1e4 drives the observer out of its
-#: bounds (``failed`` at about 0.035 s), the others complete.
-SWEEP = ["--stop", "0.3", "--grid", "plant_modes=1,2", "--grid", "controller.F3=7.5,12.5,1e4"]
+#: 6 points: both plants x three switching gains; under the paper's constants F3 = 1e4
+#: drives the observer out of its bounds (``failed`` at about 0.035 s), the others complete.
+SWEEP = ["--stop", "0.3", "--design", "paper", "--grid", "plant_modes=1,2",
+         "--grid", "controller.F3=7.5,12.5,1e4"]
 METRICS = ("settling_time", "overshoot", "max_abs_tip_deflection", "max_abs_torque",
            "final_time", "theta_d", "step", "stop", "master")
 
@@ -71,7 +72,8 @@ def test_every_row_equals_the_point_run_alone_with_cosim_run(local, fmu_cache, t
     for row in rows:
         alone = tmp_path / f"alone-{row['point']}"
         result = runner.invoke(main, [
-            "cosim", "run", "--stop", "0.3", "--plant-modes", row["plant_modes"],
+            "cosim", "run", "--stop", "0.3", "--design", "paper",
+            "--plant-modes", row["plant_modes"],
             "--param", f"controller.F3={row['controller.F3']}", "--rerun", "off", "--json",
             "--out", str(alone)])
         summary = json.loads(result.stdout.splitlines()[0])

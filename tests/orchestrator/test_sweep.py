@@ -196,8 +196,9 @@ def test_a_point_with_reused_instances_equals_a_fresh_run(all_fmus):
 
 
 def test_a_failing_point_is_its_status_and_frees_its_instances(all_fmus):
+    # the paper's constants: with them F3 = 1e4 drives the loop out of its boundary layer
     plan = plan_sweep(SweepSpec.from_text(["controller.F3=1e4,7.5"],
-                                          base=ScenarioOptions(stop=0.1)))
+                                          base=ScenarioOptions(stop=0.1, design="paper")))
     pool = thread_pool()
     pool.close()
     failed, after = (run_point(task) for task in plan.tasks)
