@@ -78,7 +78,8 @@ def test_the_summary_and_the_printed_status_name_the_failed_diagnostic(fmu_cache
     out = tmp_path / "run"
     done = subprocess.run(
         [sys.executable, "-m", "flexlink", "cosim", "run", "--controller", "csmc", "--states",
-         "true", "--param", f"plant.youngs_modulus={SOFT_LINK}", "--stop", str(STOP),
+         "true", "--design", "paper",  # the paper's observer diverges on the soft link
+         "--param", f"plant.youngs_modulus={SOFT_LINK}", "--stop", str(STOP),
          "--rerun", "off", "--out", str(out)],
         capture_output=True, text=True, timeout=300,
         env={**os.environ, "FLEXLINK_CACHE": str(fmu_cache)})
