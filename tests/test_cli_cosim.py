@@ -86,7 +86,7 @@ def test_a_killed_run_leaves_the_previous_folder_intact(fmu_cache, tmp_path):
     proc.kill()
     proc.wait(timeout=60)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-    assert "F3" not in (out / "config.toml").read_text()
+    assert "F3 = 9" not in (out / "config.toml").read_text()  # (the design's F3 is there)
     assert list(tmp_path.glob(".d.partial-*"))  # the killed run's debris, named as such
     again = _cosim(fmu_cache, out, "--stop", "0.1", "--rerun", "off")
     assert again.returncode == 0, again.stderr
@@ -232,7 +232,8 @@ def test_two_runs_into_one_folder_the_second_is_refused(fmu_cache, tmp_path):
 @pytest.mark.parametrize(("args", "fragments"), [
     (["--step", "1e-12"], ["--step 1e-12: must be at least 1e-07 s"]),
     (["--step", "1e-9"], ["--step 1e-09: must be at least 1e-07 s"]),
-    (["--stop", "1e9"], ["1,000,000,000,001 communication points", "above --max-output"]),
+    (["--stop", "1e9"], ["--stop 1000000000.0 with step = 0.001: 1e+12 communication points, "
+                         "above the 1e+09 an experiment may have"]),
     (["--stop", "1e5"], ["100,000,001 communication points", "above --max-output 2 GB"]),
     (["--stop", "2e4"], ["20,000,001 communication points"]),
     (["--stop", "10", "--max-output", "1e5"], ["above --max-output 100 KB"]),
@@ -404,7 +405,9 @@ def test_every_bad_parameter_is_named_at_once_and_the_previous_run_stays(fmu_cac
                  "plant.q1_start = nan: not finite",
                  "controller.theta_d = 0.0: must not be 0"):
         assert line in proc.stderr
-    assert proc.stderr.startswith("Error: 5 problems:")
+    # (after the warning that E = 0 is outside the design envelope)
+    assert [line for line in proc.stderr.splitlines() if line.startswith("Error")] == [
+        "Error: 5 problems:"]
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
