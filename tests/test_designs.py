@@ -176,12 +176,18 @@ def test_the_robust_design_is_the_default_at_1_ms_on_either_master():
 @pytest.mark.parametrize("states", ["true", "observer"])
 def test_the_robust_design_keeps_a_stability_margin_on_the_jacobi_schedule(states):
     """Jacobi, with its set's predictions: the robust design's Jacobi gains decay at every
-    point of the 5 x 5 grid by at least 3/s (the optimum found: 4.1/s true states, 3.8/s
-    observer); its Gauss-Seidel gains and the paper's constants with the Jacobi set are
-    unstable at the soft corner (the second elastic mode, the coupling)."""
+    point of the 5 x 5 grid, of a 9 x 9 one and of the one-mode plant's grid by at least
+    3/s (the optimum found: 4.1/s true states, 3.8/s observer); its Gauss-Seidel gains
+    and the paper's constants with the Jacobi set are unstable at the soft corner (the
+    second elastic mode, the coupling)."""
     worst, per_point = worst_case_decay(DESIGNS["robust"], states=states, master="jacobi")
     assert len(per_point) == 25
     assert worst > 3.0
+    # between the grid's points (9 x 9) and on the one-mode plant: the same margin
+    assert worst_case_decay(DESIGNS["robust"], states=states, master="jacobi",
+                            points=9)[0] > 3.0
+    assert worst_case_decay(DESIGNS["robust"], states=states, master="jacobi",
+                            plant_modes=1)[0] > 3.0
     gauss_seidel_gains = Design("gs", "", DESIGNS["robust"].parameters)
     assert worst_case_decay(gauss_seidel_gains, states=states, master="jacobi",
                             points=2)[0] < 0.0

@@ -177,7 +177,7 @@ def test_unreachable_scheduler_exits_2_before_anything_runs(fmu_cache, tmp_path)
     result = CliRunner().invoke(main, ["paper", "--out", str(tmp_path / "p"), "--scheduler",
                                        address])
     assert result.exit_code == 2, result.output
-    assert f"--scheduler {address!r}: cannot connect" in result.output
+    assert f"--scheduler {address}: nothing listens there" in result.output
     assert not (tmp_path / "p" / "sweep").exists() and not (tmp_path / "p" / "report.md").exists()
 
 
