@@ -16,7 +16,8 @@ in each round ("paired"), which a drift between rounds does not move:
   objects, no FMI), its loop only, run right after ``--rerun off`` in each round;
 - libcosim (OSP, C++) running the same closed loop exported as an SSP
   (``flexlink export --master jacobi``), whole process, against flexlink running the
-  same schedule and parameter set (``flexlink cosim run --master jacobi``).
+  same schedule, parameter set and design (``flexlink cosim run --master jacobi
+  --design paper``).
 
 The FMU builds are cached before the first round and excluded. The commands run
 with ``PYTHONDONTWRITEBYTECODE`` cleared, whatever the calling shell sets: an
@@ -99,8 +100,9 @@ def main() -> None:
             "save": [*FLEXLINK, "cosim", "run", "--rerun", "save", "--out", out],
         }
         if peers:
+            # the exported loop's constants: the Jacobi set over the FMUs' defaults
             commands["jacobi"] = [*FLEXLINK, "cosim", "run", "--rerun", "off", "--master",
-                                  "jacobi", "--out", out]
+                                  "jacobi", "--design", "paper", "--out", out]
             commands["libcosim"] = [sys.executable, "-c", _LIBCOSIM, str(ssp), str(STEP),
                                     str(SIMULATED)]
         walls: dict[str, list[float]] = {name: [] for name in commands}
