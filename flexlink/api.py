@@ -282,8 +282,8 @@ def simulate(*, controller: str | None = None, states: str | None = None,
     design : str, optional
         ``"robust"`` or ``"paper"``: the controllers' and observer's constants
         (``--design``). ``robust`` holds over the uncertainty envelope, ``paper`` is
-        Chalhoub et al.'s. Default: the system's ``design``, else ``robust`` on the
-        Gauss-Seidel master at 1 ms and ``paper`` elsewhere
+        Chalhoub et al.'s. Default: the system's ``design``, else ``robust`` at 1 ms on
+        either master and ``paper`` at other steps
         (:func:`flexlink.designs.default_design_for`).
     out : path, optional
         Write the run folder there (``config.toml``, ``results.csv``,
