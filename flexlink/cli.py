@@ -158,6 +158,8 @@ main.add_command(__import__("flexlink.cli_export", fromlist=["export"]).export) 
 main.add_command(__import__("flexlink.cli_sweep", fromlist=["sweep"]).sweep)  # sweep
 main.add_command(__import__("flexlink.cli_plot", fromlist=["plot"]).plot)  # plot
 main.add_command(__import__("flexlink.cli_paper", fromlist=["paper"]).paper)  # paper
+main.add_command(  # robustness
+    __import__("flexlink.cli_robustness", fromlist=["robustness"]).robustness)
 
 
 if __name__ == "__main__":  # ``python -m flexlink.cli``: the same as the console script

@@ -350,8 +350,8 @@ def parse_system(data: dict[str, Any]) -> SystemSpec:
             connections.append(Connection(*ends))
     if problems:
         raise ConfigError(problems)
-    return SystemSpec(instances, connections, float(step), float(stop), design,
-                      dict(uncertainty) if uncertainty is not None else None)
+    return SystemSpec(instances, connections, float(step), float(stop), design=design,
+                      uncertainty=dict(uncertainty) if uncertainty is not None else None)
 
 
 def load_system(path: Path) -> SystemSpec:

@@ -381,7 +381,8 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
               client=None, on_row: Callable[[PointRow], None] | None = None,
               run_name: Callable[[int, dict[str, Any]], str] | None = None,
               connect_timeout: float = CONNECT_TIMEOUT,
-              cluster_timeout: float = CLUSTER_TIMEOUT) -> SweepResult:
+              cluster_timeout: float = CLUSTER_TIMEOUT,
+              finish: Callable[[Path, SweepResult], None] | None = None) -> SweepResult:
     """Run every point of a sweep; one row per point.
 
     Parameters
@@ -426,6 +427,11 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
         (:data:`CLUSTER_TIMEOUT`). A worker that leaves while others stay (or a local
         cluster's worker that its nanny restarts) only has its points run again, said
         on ``progress``; a lost scheduler's points are ``error`` rows at once.
+    finish : callable, optional
+        ``finish(folder, result)``, with ``out``: called once the rows are in (after a
+        signal too, with the rows so far), before the folder is put in place; the files
+        it writes into ``folder`` (the staging folder) are part of the sweep's folder,
+        committed with it as a unit. If it raises, ``out`` keeps the previous sweep.
 
     Returns
     -------
@@ -445,7 +451,7 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
                              resume=resume, keep_runs=keep_runs, reuse=reuse,
                              progress=progress, stop=request, client=client, on_row=on_row,
                              run_name=run_name, connect_timeout=connect_timeout,
-                             cluster_timeout=cluster_timeout)
+                             cluster_timeout=cluster_timeout, finish=finish)
     started = time.perf_counter()
     plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec, stop=stop)
     if keep_runs and out is None:
@@ -473,6 +479,8 @@ def run_sweep(spec: SweepSpec | SweepPlan, *, out: Path | None = None,
                              session.totals(time.perf_counter() - started),
                              _environment(plan, cluster), stop.signum)
         if folder is not None:
+            if finish is not None:
+                finish(folder.staging, result)
             folder.commit({
                 "status": status, "signal": stop.name, "spec": plan.spec.to_dict(),
                 "points": len(plan.tasks), "warnings": plan.warnings,
