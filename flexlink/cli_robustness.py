@@ -149,16 +149,16 @@ def _robustness(*, designs, controllers, states, points, master, step, stop, pla
         fail(f"could not write the map into {out_dir}: {exc}; the previous contents are "
              "unchanged", 1)
     result, robustness = made.sweep, made.map
-    width = max(len(loop_label(loop)) for loop in loops)
-    click.echo(f"{'points that hold':<{width}}  " + "  ".join(f"{d:>10}" for d in designs))
     tallies = {d: robustness.counts(d) for d in designs}
     per_loop = len(robustness.youngs_modulus) * len(robustness.payload_mass)
-    for loop in loops:
-        click.echo(f"{loop_label(loop):<{width}}  " + "  ".join(
-            f"{tallies[d]['per_loop_hold'][loop_name(loop)]:>4} of {per_loop:<3}"
-            for d in designs))
-    click.echo(f"{'all':<{width}}  " + "  ".join(
-        f"{tallies[d]['hold']:>4} of {tallies[d]['points']:<3}" for d in designs))
+    lines = [["points that hold", *designs]]
+    lines += [[loop_label(loop), *(f"{tallies[d]['per_loop_hold'][loop_name(loop)]} of "
+                                   f"{per_loop}" for d in designs)] for loop in loops]
+    lines.append(["all", *(f"{tallies[d]['hold']} of {tallies[d]['points']}" for d in designs)])
+    widths = [max(len(line[i]) for line in lines) for i in range(len(lines[0]))]
+    for line in lines:
+        click.echo("  ".join([line[0].ljust(widths[0]),
+                              *(c.rjust(w) for c, w in zip(line[1:], widths[1:], strict=True))]))
     t = result.totals
     click.echo(f"{t['points']} points in {t['wall_time']:.1f} s on "
                f"{result.environment['cluster']}; map in {out_dir / 'map.md'}")

@@ -39,7 +39,8 @@ from .designs import DEFAULT_ENVELOPE, DESIGNS, ENVELOPE_PARAMETERS, Envelope
 
 __all__ = ["TIP_RMS_LIMIT", "TORQUE_RMS_LIMIT", "LOOPS", "VERDICTS", "MARKS", "METRICS",
            "GRID_POINTS", "E_AXIS", "PAYLOAD_AXIS", "verdict", "failed_instance",
-           "envelope_grid", "RobustnessMap", "Cell", "write_map", "run_map", "map_files"]
+           "envelope_grid", "RobustnessMap", "Cell", "map_table", "heat_map", "write_map",
+           "map_spec", "run_map", "map_files", "loop_label", "loop_name", "MapRun"]
 
 #: The limits of "quiet at rest": rms tip deflection [m] and rms torque [N m] at rest.
 TIP_RMS_LIMIT = 1e-4

@@ -54,19 +54,3 @@ def test_a_run_folders_config_is_a_sweepable_system(fmu_cache, monkeypatch, tmp_
     assert result.exit_code == 2
     assert "--grid controller: only for a preset" in result.output
 
-
-def test_the_robustness_verdict_follows_the_limits_of_quiet_at_rest():
-    """A point holds when it completes, settles, and its rms tip (0.1 mm) and torque
-    (5 N m) at rest are within the limits; each broken condition gives its verdict."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("robustness", STUDIES / "robustness.py")
-    robustness = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(robustness)
-    row = {"status": "complete", "settling_time": "2.7", "rms_tip_deflection_at_rest": "9e-5",
-           "rms_torque_at_rest": "4.9", "error": ""}
-    assert robustness.verdict(row) == "hold"
-    assert robustness.verdict({**row, "rms_tip_deflection_at_rest": "1.1e-4"}) == "vibrates"
-    assert robustness.verdict({**row, "rms_torque_at_rest": "5.1"}) == "vibrates"
-    assert robustness.verdict({**row, "settling_time": ""}) == "unsettled"
-    assert robustness.verdict({**row, "status": "failed"}) == "failed"

@@ -36,6 +36,12 @@ from typing import Any
 from ..errors import ConfigError
 from ..metrics import ESTIMATED_STATES
 from ..run_folder import RunFolder
+from .spec import SCENARIO_AXES
+
+#: Axes whose values are words, read back as text (``states = true`` is the word, as
+#: ``--grid states=true`` reads it, not a boolean).
+_WORD_AXES = frozenset(name for name, allowed in SCENARIO_AXES.items()
+                       if isinstance(allowed, tuple) and name != "plant_modes")
 
 __all__ = ["SweepFolder", "PointRow", "METRIC_COLUMNS", "TAIL_COLUMNS", "sweep_columns",
            "read_rows", "FINISHED", "default_run_name"]
@@ -165,7 +171,8 @@ def read_rows(path: Path, axes: Sequence[str]) -> dict[int, PointRow]:
             index = int(cells[0])
         except ValueError:
             continue
-        values = {a: _parse(c) for a, c in zip(axes, cells[1:1 + n_axes], strict=True)}
+        values = {a: c if a in _WORD_AXES else _parse(c)
+                  for a, c in zip(axes, cells[1:1 + n_axes], strict=True)}
         metric_cells = cells[1 + n_axes:1 + n_axes + len(METRIC_COLUMNS)]
         metrics = {c: _parse(v) for c, v in zip(METRIC_COLUMNS, metric_cells, strict=True)}
         status, error, wall, worker = cells[-len(TAIL_COLUMNS):]
