@@ -233,3 +233,22 @@ def test_a_folder_of_other_files_is_refused_untouched(tmp_path):
     assert result.exit_code == 2
     assert "the folder holds files flexlink did not write (notes.txt)" in result.output
     assert [p.name for p in out.iterdir()] == ["notes.txt"]
+
+
+def test_the_paper_report_quotes_a_map_in_its_folder(tmp_path):
+    """``flexlink paper``'s report names the command; with a map in OUT/robustness it
+    quotes that map's counts and embeds its heat maps."""
+    from flexlink.paper.report import robustness_section
+
+    lines, counts = robustness_section(tmp_path)
+    assert counts is None
+    assert "`flexlink robustness --out robustness`" in "\n".join(lines)
+    assert "Young's modulus 0.8-1.2x and payload 0.25-2x" in "\n".join(lines)
+    (tmp_path / "robustness").mkdir()
+    write_map(tmp_path / "robustness", RobustnessMap.from_rows(ROWS), {"stop": 5.0})
+    lines, counts = robustness_section(tmp_path)
+    text = "\n".join(lines)
+    assert counts["paper"]["hold"] == 1 and counts["paper"]["points"] == 6
+    assert "(stop 5.0): paper: 1 of 6 points hold." in text
+    for metric in METRICS:
+        assert f"(robustness/{map_files(metric)})" in text

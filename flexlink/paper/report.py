@@ -13,7 +13,12 @@ from .claims import CONVERGENCE_BAND, Row
 from .figures import PAPER_FIGURES
 from .run_data import RunData
 
-__all__ = ["write_report", "format_value", "format_deviation"]
+__all__ = ["write_report", "format_value", "format_deviation", "robustness_section",
+           "ROBUSTNESS_FOLDER"]
+
+#: Where the report looks for a robustness map (``flexlink robustness --out
+#: OUT/robustness``) to quote.
+ROBUSTNESS_FOLDER = "robustness"
 
 
 def format_value(value: float | None, unit: str) -> str:
@@ -95,6 +100,50 @@ def _case_table(runs: Mapping[Case, RunData], ran: Sequence[CaseRun],
     return lines
 
 
+def robustness_section(out_dir: Path) -> tuple[list[str], dict | None]:
+    """The report's section on the paper's constants beyond the nominal link: what
+    ``flexlink robustness`` maps, and the counts of the map in
+    ``out_dir/robustness`` when there is one.
+
+    Returns
+    -------
+    (list of str, dict or None)
+        The Markdown lines, and the map's counts per design (``map.json``'s
+        ``designs``; ``None`` without a readable map).
+    """
+    from flexlink.designs import DEFAULT_ENVELOPE
+
+    e_low, e_high = DEFAULT_ENVELOPE.factors["youngs_modulus"]
+    p_low, p_high = DEFAULT_ENVELOPE.factors["payload_mass"]
+    lines = [
+        "## Beyond the nominal link", "",
+        "The paper's constants are exact at the nominal link only. `flexlink robustness "
+        f"--out {ROBUSTNESS_FOLDER}` (in this folder) maps them over the uncertainty "
+        f"envelope, Young's modulus {e_low:g}-{e_high:g}x and payload {p_low:g}-{p_high:g}x, "
+        "beside flexlink's robust design: for each loop, which points hold (complete, "
+        "settled in the 2 % band, quiet at rest), their settling time, peak torque and "
+        "rms torque at rest, as tables (`map.md`) and heat maps.", ""]
+    folder = Path(out_dir) / ROBUSTNESS_FOLDER
+    try:
+        record = json.loads((folder / "map.json").read_text())
+        designs = {name: counts for name, counts in record["designs"].items()
+                   if isinstance(counts, dict) and {"hold", "points"} <= set(counts)}
+        figures = [name for name in record.get("figures", {}).values() if isinstance(name, str)]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return lines, None
+    if not designs:
+        return lines, None
+    counts = "; ".join(f"{name}: {c['hold']} of {c['points']} points hold"
+                       for name, c in designs.items())
+    settings = record.get("settings") or {}
+    ran = ", ".join(f"{k} {v}" for k, v in settings.items() if v is not None)
+    lines += [f"The map in [`{ROBUSTNESS_FOLDER}/map.md`]({ROBUSTNESS_FOLDER}/map.md) "
+              f"({ran}): {counts}.", ""]
+    for name in figures:
+        lines += [f"![{name}]({ROBUSTNESS_FOLDER}/{name})", ""]
+    return lines, designs
+
+
 def write_report(out_dir: Path, rows: Sequence[Row], runs: Mapping[Case, RunData],
                  ran: Sequence[CaseRun], figures: Mapping[int, Path]) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.json`` into ``out_dir``.
@@ -160,7 +209,8 @@ def write_report(out_dir: Path, rows: Sequence[Row], runs: Mapping[Case, RunData
         lines.append(f"{number}. {row.known} *Value: {row.source}.*")
     lines += ["", "## What flexlink does differently", ""]
     lines += [f"- {item}" for item in _DIFFERENCES]
-    lines += ["", "## Figures", ""]
+    beyond, robustness = robustness_section(out_dir)
+    lines += ["", *beyond, "## Figures", ""]
     for figure in PAPER_FIGURES:
         if figure.number in figures:
             lines += [f"### Fig. {figure.number}", "", f"{figure.caption}.", "",
@@ -179,6 +229,7 @@ def write_report(out_dir: Path, rows: Sequence[Row], runs: Mapping[Case, RunData
             for item in ran},
         "rows": [row.to_dict() for row in rows],
         "figures": {str(n): p.name for n, p in figures.items()},
+        "robustness": robustness,
     }
     js = out_dir / "report.json"
     js.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
