@@ -348,9 +348,16 @@ def heat_map(robustness: RobustnessMap, metric: str):
     title, unit, scale, logarithmic = METRICS[metric]
     rows, cols = len(robustness.loops), len(robustness.designs)
     n_e, n_p = len(robustness.youngs_modulus), len(robustness.payload_mass)
-    fig = Figure(figsize=(0.95 * n_e * cols + 1.6, 0.55 * n_p * rows + 1.2),
-                 layout="constrained")
-    axes = np.asarray(fig.subplots(rows, cols, squeeze=False))
+    # A fixed layout [inches]: the constrained one took more than half the drawing time.
+    ax_w, ax_h = 0.85 * n_e, 0.5 * n_p
+    gap_w, gap_h = 0.75, 0.6  # tick labels and each panel's title
+    left, right, top, bottom = 0.75, 1.25, 0.55, 0.55
+    width = left + cols * ax_w + (cols - 1) * gap_w + right
+    height = bottom + rows * ax_h + (rows - 1) * gap_h + top
+    fig = Figure(figsize=(width, height))
+    axes = np.asarray(fig.subplots(rows, cols, squeeze=False, gridspec_kw={
+        "left": left / width, "right": 1 - right / width, "bottom": bottom / height,
+        "top": 1 - top / height, "wspace": gap_w / ax_w, "hspace": gap_h / ax_h}))
     everything = [c.shown(metric) for c in robustness.cells.values()]
     norm = _norm([v * scale for v in everything if v is not None], logarithmic)
     cmap = _colour_map()
@@ -393,7 +400,9 @@ def heat_map(robustness: RobustnessMap, metric: str):
             if j == 0:
                 ax.set_ylabel("payload (x 3.405 kg)", fontsize=7)
     if image is not None:
-        bar = fig.colorbar(image, ax=axes, shrink=0.6)
+        bar_axes = fig.add_axes((1 - (right - 0.2) / width, bottom / height, 0.15 / width,
+                                 1 - (top + bottom) / height))
+        bar = fig.colorbar(image, cax=bar_axes)
         bar.set_label(f"{title} [{unit}]")
     fig.suptitle(f"{title}; marks: V settles but vibrates at rest, - does not settle, "
                  "F failed (instance), n/r not run; outlined: does not hold", fontsize=8)
@@ -498,7 +507,8 @@ def map_spec(designs: Sequence[str] = ("paper", "robust"),
              points: Mapping[str, int] | None = None, *, master: str | None = None,
              step: float | None = None, stop: float | None = None,
              plant_modes: int | None = None):
-    """The sweep of the map: axes ``design``, ``controller``, ``states``,
+    """The sweep of the map: axes ``design``, ``controller`` and ``states`` (the
+    controllers and state sources of ``loops``, their product),
     ``plant.youngs_modulus``, ``plant.payload_mass`` (:func:`envelope_grid`) over the
     base scenario (default: the Gauss-Seidel master, 1 ms, 5 s, two-mode plant).
 
@@ -549,6 +559,7 @@ def run_map(out: Path, *, designs: Sequence[str] = ("paper", "robust"),
         A bad option, an ``out`` that is in use or holds files flexlink did not write.
     """
     from .orchestrator.sweep import plan_sweep, run_sweep
+    from .orchestrator.system import DEFAULT_SCENARIO
 
     unknown = [d for d in designs if d not in DESIGNS]
     if unknown:
@@ -571,7 +582,8 @@ def run_map(out: Path, *, designs: Sequence[str] = ("paper", "robust"),
         write_map(folder, robustness, {
             "master": spec.base.master, "step": first.step if first else step,
             "stop": first.stop if first else stop,
-            "plant_modes": spec.base.plant_modes or 2, "status": result.status})
+            "plant_modes": spec.base.plant_modes or DEFAULT_SCENARIO.plant_modes,
+            "status": result.status})
 
     result = run_sweep(plan, out=Path(out), workers=workers, scheduler=scheduler,
                        resume=resume, stop=stop_request, progress=progress, finish=finish)
