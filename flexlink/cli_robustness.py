@@ -170,4 +170,8 @@ def _robustness(*, designs, controllers, states, points, master, step, stop, pla
                    f"points in {out_dir} (the others are n/r in the map); --resume runs the "
                    f"other {t['not_run']}", err=True)
         return exit_code_for(result.stop_signal)
+    if stop_request:  # noted while the map was drawn: it and the folder are whole
+        click.echo(f"{stop_request.name}: received while the map was written; it is "
+                   "complete", err=True)
+        return exit_code_for(stop_request.signum)
     return 1 if t["error"] else 0
