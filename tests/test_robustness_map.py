@@ -242,7 +242,8 @@ def test_the_paper_report_quotes_a_map_in_its_folder(tmp_path):
 
     lines, counts = robustness_section(tmp_path)
     assert counts is None
-    assert "`flexlink robustness --out robustness`" in "\n".join(lines)
+    assert "`flexlink robustness --out OUT/robustness` (OUT: this report's folder)" in \
+        "\n".join(lines)
     assert "Young's modulus 0.8-1.2x and payload 0.25-2x" in "\n".join(lines)
     (tmp_path / "robustness").mkdir()
     write_map(tmp_path / "robustness", RobustnessMap.from_rows(ROWS), {"stop": 5.0})

@@ -118,7 +118,8 @@ def robustness_section(out_dir: Path) -> tuple[list[str], dict | None]:
     lines = [
         "## Beyond the nominal link", "",
         "The paper's constants are exact at the nominal link only. `flexlink robustness "
-        f"--out {ROBUSTNESS_FOLDER}` (in this folder) maps them over the uncertainty "
+        f"--out OUT/{ROBUSTNESS_FOLDER}` (OUT: this report's folder) maps them over the "
+        "uncertainty "
         f"envelope, Young's modulus {e_low:g}-{e_high:g}x and payload {p_low:g}-{p_high:g}x, "
         "beside flexlink's robust design: for each loop, which points hold (complete, "
         "settled in the 2 % band, quiet at rest), their settling time, peak torque and "
