@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from flexlink.cli_scenario import fail
+from flexlink.cli_scenario import fail, fail_on_problems
 from flexlink.designs import DEFAULT_ENVELOPE, DESIGNS
 from flexlink.orchestrator.schedules import SCHEDULES
 from flexlink.orchestrator.system import CONTROLLERS, STATE_SOURCES
@@ -97,7 +97,6 @@ def _robustness(*, designs, controllers, states, points, master, step, stop, pla
                 workers, scheduler, out_dir, resume, stop_request) -> int:
     from flexlink.orchestrator.errors import ConfigError
     from flexlink.orchestrator.metrics import REST_FROM
-    from flexlink.orchestrator.run_folder import RunFolder
     from flexlink.orchestrator.scenario import UnusableEnvironmentError
     from flexlink.orchestrator.stopping import exit_code_for
     from flexlink.orchestrator.sweep import SweepStopped, plan_sweep
@@ -117,13 +116,7 @@ def _robustness(*, designs, controllers, states, points, master, step, stop, pla
     designs = tuple(dict.fromkeys(designs))
     spec, _ = map_spec(designs, loops, counts, master=master, step=step, stop=stop,
                        plant_modes=plant_modes)
-    problems += spec.problems() + spec.base.problems()
-    try:
-        RunFolder(out_dir)  # refused before anything is planned or run
-    except ConfigError as exc:
-        problems.append(str(exc))
-    if problems:
-        fail(str(ConfigError(problems)) if len(problems) > 1 else problems[0])
+    fail_on_problems(problems + spec.problems() + spec.base.problems(), out_dir)
     if stop is not None and stop < REST_FROM:
         click.echo(f"Warning: --stop {stop:g} ends before the rest window ({REST_FROM:g} s "
                    "on): no point can hold", err=True)

@@ -36,6 +36,23 @@ def fail(message: str, code: int = 2) -> None:
     sys.exit(code)
 
 
+def fail_on_problems(problems: list[str], out_dir: Path | None = None) -> None:
+    """Exit 2 naming every problem, the ``--out`` folder's among them (a folder
+    flexlink may not write into is refused before anything is planned or run); return
+    when there is none."""
+    from flexlink.orchestrator.errors import ConfigError
+    from flexlink.orchestrator.run_folder import RunFolder
+
+    problems = list(problems)
+    if out_dir is not None:
+        try:
+            RunFolder(out_dir)
+        except ConfigError as exc:
+            problems.append(str(exc))
+    if problems:
+        fail(str(ConfigError(problems)) if len(problems) > 1 else problems[0])
+
+
 def scenario_options(command: Callable) -> Callable:
     """Add ``--controller ... --config`` (the keyword arguments of
     :data:`SCENARIO_PARAMETERS`) to a click command."""

@@ -25,7 +25,13 @@ from pathlib import Path
 
 import click
 
-from flexlink.cli_scenario import SCENARIO_PARAMETERS, fail, options_from, scenario_options
+from flexlink.cli_scenario import (
+    SCENARIO_PARAMETERS,
+    fail,
+    fail_on_problems,
+    options_from,
+    scenario_options,
+)
 
 __all__ = ["sweep"]
 
@@ -136,7 +142,6 @@ def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, connect_
 
     from flexlink.cli_cosim import MAX_OUTPUT, output_size, size_problem
     from flexlink.orchestrator.errors import ConfigError
-    from flexlink.orchestrator.run_folder import RunFolder
     from flexlink.orchestrator.scenario import UnusableEnvironmentError
     from flexlink.orchestrator.stopping import exit_code_for
     from flexlink.orchestrator.sweep import MAX_POINTS, SweepStopped, plan_sweep, run_sweep
@@ -173,13 +178,7 @@ def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, connect_
         problems.append(f"--max-output {max_output!r}: must be a positive number of bytes")
     problems = (spec.problems(require_axes=not found, max_points=bound) + spec.base.problems()
                 + problems)
-    if not dry_run:
-        try:
-            RunFolder(out_dir)  # refused before anything is planned or run
-        except ConfigError as exc:
-            problems.append(str(exc))
-    if problems:
-        fail(str(ConfigError(problems)) if len(problems) > 1 else problems[0])
+    fail_on_problems(problems, None if dry_run else out_dir)
     if spec.count() >= _ANNOUNCED_POINTS:
         click.echo(f"checking {spec.count():,} points before anything runs", err=True)
     try:
