@@ -48,6 +48,7 @@ class TerminalBar:
             return
         from tqdm import tqdm
 
+        tqdm.monitor_interval = 0  # no monitor thread: the bar is redrawn by its owner
         counts = "{n_fmt}/{total_fmt} " + unit if unit else "{percentage:5.1f}%"
         self._bar = tqdm(total=total, initial=initial, file=stream, delay=delay,
                          mininterval=interval, smoothing=0, dynamic_ncols=True,

@@ -69,6 +69,9 @@ CLUSTER_TIMEOUT = 60.0
 _WATCH_INTERVAL = 1.0
 #: The longest wait for the scheduler to cancel the points left after a stop [s].
 _CANCEL_WAIT = 5.0
+#: Seconds a finished point's result is waited for: it is on a worker, which may have
+#: been lost since (then Dask runs the point again and it finishes once more).
+_FETCH_WAIT = 1.0
 #: Dask's reason for the futures it cancels when the scheduler's connection is lost.
 _SCHEDULER_LOST = "scheduler-connection-lost"
 #: The longest handshake a scheduler sends (Dask's is about 100 bytes) [bytes].
@@ -563,7 +566,10 @@ class _Session:
                 ready = waiting.has_ready()
                 if ready:
                     for future in waiting.next_batch(block=False):
-                        self._finished(futures.pop(future), future, address)
+                        if self._finished(futures[future], future, address):
+                            del futures[future]
+                        else:  # its worker was lost with the result: wait for it again
+                            waiting.add(future)
                     watch.worked()
                 lost = watch.check()
                 if lost is not None:
@@ -585,9 +591,13 @@ class _Session:
         self.add(PointRow.from_summary(task.index, task.values, None, "error", reason,
                                        None, None))
 
-    def _finished(self, task, future, address: str) -> None:
+    def _finished(self, task, future, address: str) -> bool:
+        """Add the row of a point Dask says is finished; ``False`` if its result could
+        not be fetched within :data:`_FETCH_WAIT` (the worker holding it was lost)."""
         try:
-            outcome = future.result()
+            outcome = future.result(timeout=_FETCH_WAIT)
+        except TimeoutError:
+            return False
         except Exception as exc:  # noqa: BLE001 - a lost worker or scheduler is the row
             if getattr(exc, "reason", None) == _SCHEDULER_LOST:
                 reason = f"the scheduler at {address} was lost before the point finished"
@@ -596,12 +606,13 @@ class _Session:
             else:
                 reason = f"the cluster could not run it ({type(exc).__name__}: {exc})"
             self._error(task, reason)
-            return
+            return True
         self.instances["reused"] += outcome.reused
         self.instances["instantiated"] += outcome.instantiated
         self.add(PointRow.from_summary(task.index, task.values, outcome.summary,
                                        outcome.status, outcome.error, outcome.wall_time,
                                        outcome.worker), outcome.files)
+        return True
 
     def ordered(self) -> list[PointRow]:
         return [self.rows[i] for i in sorted(self.rows)]

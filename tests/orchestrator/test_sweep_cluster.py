@@ -192,3 +192,34 @@ def test_a_frozen_scheduler_gives_error_rows_within_the_cluster_timeout(tmp_path
     for row in errors:
         assert row.error == (f"the scheduler at {address} has not answered for 2 s "
                              "(--cluster-timeout): lost or frozen")
+
+
+def test_a_finished_point_whose_result_cannot_be_fetched_is_waited_for_again(all_fmus):
+    """Dask may call a point finished whose worker is then lost with its result: the
+    fetch is bounded (the point goes back to the waiting set) instead of blocking the
+    sweep forever; a fetched result or a failure is the row."""
+    import time as clock
+
+    from flexlink.orchestrator.sweep import plan_sweep
+    from flexlink.orchestrator.sweep.engine import _FETCH_WAIT, _Session
+
+    plan = plan_sweep(SweepSpec.from_text(["plant.payload_mass=3,4"],
+                                          base=ScenarioOptions(stop=0.01)))
+    session = _Session(plan, None, {}, io.StringIO(), None)
+
+    class Stranded:  # what a future of a lost worker's result does: wait for ever
+        def result(self, timeout=None):
+            assert timeout == _FETCH_WAIT
+            raise TimeoutError
+
+    class Failed:
+        def result(self, timeout=None):
+            raise RuntimeError("worker said no")
+
+    started = clock.monotonic()
+    assert session._finished(plan.tasks[0], Stranded(), "tcp://x:1") is False
+    assert clock.monotonic() - started < 1.0 and session.rows == {}
+    assert session._finished(plan.tasks[1], Failed(), "tcp://x:1") is True
+    assert session.rows[1].status == "error"
+    assert session.rows[1].error == ("the cluster could not run it (RuntimeError: worker "
+                                     "said no)")
