@@ -69,8 +69,10 @@ CLUSTER_TIMEOUT = 60.0
 _WATCH_INTERVAL = 1.0
 #: The longest wait for the scheduler to cancel the points left after a stop [s].
 _CANCEL_WAIT = 5.0
-#: Seconds a finished point's result is waited for: it is on a worker, which may have
-#: been lost since (then Dask runs the point again and it finishes once more).
+#: Seconds a finished point's result is waited for on a turn of the loop: it is on a
+#: worker, which may have been lost since (Dask then runs the point again), and the
+#: fetch needs the scheduler, which may be frozen (no Dask call returns then, even one
+#: given a timeout): the fetch runs in a thread of its own, asked again next turn.
 _FETCH_WAIT = 1.0
 #: Dask's reason for the futures it cancels when the scheduler's connection is lost.
 _SCHEDULER_LOST = "scheduler-connection-lost"
@@ -517,6 +519,7 @@ class _Session:
         self.instances = {"reused": 0, "instantiated": 0}
         self.workers: set[str] = set()
         self.lost_workers = 0
+        self._fetches: dict[Any, tuple[Any, dict[str, Any]]] = {}
         self.timing = {"plan_time": plan.seconds, "cluster_start_time": 0.0,
                        "run_time": 0.0, "cluster_close_time": 0.0}
 
@@ -565,12 +568,15 @@ class _Session:
             while not waiting.is_empty() and not stop:
                 ready = waiting.has_ready()
                 if ready:
+                    rows = 0
                     for future in waiting.next_batch(block=False):
                         if self._finished(futures[future], future, address):
                             del futures[future]
-                        else:  # its worker was lost with the result: wait for it again
+                            rows += 1
+                        else:  # its result is not here yet: wait for it again
                             waiting.add(future)
-                    watch.worked()
+                    if rows:
+                        watch.worked()
                 lost = watch.check()
                 if lost is not None:
                     self.meter.say(f"{lost}: the {len(futures)} points left get error rows")
@@ -591,13 +597,42 @@ class _Session:
         self.add(PointRow.from_summary(task.index, task.values, None, "error", reason,
                                        None, None))
 
+    def _fetch(self, future) -> dict[str, Any] | None:
+        """``{"outcome": ...}`` or ``{"error": exc}`` of a finished point, or ``None``
+        while its fetch (one thread a point, kept across turns) has not returned within
+        :data:`_FETCH_WAIT`."""
+        import threading
+
+        entry = self._fetches.get(future)
+        if entry is None:
+            box: dict[str, Any] = {}
+
+            def fetch() -> None:
+                try:
+                    box["outcome"] = future.result()
+                except BaseException as exc:  # noqa: BLE001 - handed to the loop
+                    box["error"] = exc
+
+            thread = threading.Thread(target=fetch, name="flexlink-fetch", daemon=True)
+            thread.start()
+            entry = self._fetches[future] = (thread, box)
+        thread, box = entry
+        thread.join(_FETCH_WAIT)
+        if thread.is_alive():
+            return None
+        del self._fetches[future]
+        return box
+
     def _finished(self, task, future, address: str) -> bool:
-        """Add the row of a point Dask says is finished; ``False`` if its result could
-        not be fetched within :data:`_FETCH_WAIT` (the worker holding it was lost)."""
-        try:
-            outcome = future.result(timeout=_FETCH_WAIT)
-        except TimeoutError:
+        """Add the row of a point Dask says is finished; ``False`` while its result has
+        not arrived (see :data:`_FETCH_WAIT`)."""
+        got = self._fetch(future)
+        if got is None:
             return False
+        try:
+            if "error" in got:
+                raise got["error"]
+            outcome = got["outcome"]
         except Exception as exc:  # noqa: BLE001 - a lost worker or scheduler is the row
             if getattr(exc, "reason", None) == _SCHEDULER_LOST:
                 reason = f"the scheduler at {address} was lost before the point finished"

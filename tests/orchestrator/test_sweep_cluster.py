@@ -207,18 +207,29 @@ def test_a_finished_point_whose_result_cannot_be_fetched_is_waited_for_again(all
                                           base=ScenarioOptions(stop=0.01)))
     session = _Session(plan, None, {}, io.StringIO(), None)
 
-    class Stranded:  # what a future of a lost worker's result does: wait for ever
+    release = threading.Event()
+
+    class Stranded:  # a lost worker's result, or a frozen scheduler: no answer (yet)
+        calls = 0
+
         def result(self, timeout=None):
-            assert timeout == _FETCH_WAIT
-            raise TimeoutError
+            Stranded.calls += 1
+            release.wait(30)
+            raise RuntimeError("worker said no")
 
     class Failed:
         def result(self, timeout=None):
             raise RuntimeError("worker said no")
 
-    started = clock.monotonic()
-    assert session._finished(plan.tasks[0], Stranded(), "tcp://x:1") is False
-    assert clock.monotonic() - started < 1.0 and session.rows == {}
+    stranded = Stranded()
+    for _ in range(3):  # asked on three turns of the loop: one fetch, each turn bounded
+        started = clock.monotonic()
+        assert session._finished(plan.tasks[0], stranded, "tcp://x:1") is False
+        assert clock.monotonic() - started < _FETCH_WAIT + 0.5 and session.rows == {}
+    assert Stranded.calls == 1
+    release.set()
+    assert session._finished(plan.tasks[0], stranded, "tcp://x:1") is True
+    assert session.rows[0].status == "error"
     assert session._finished(plan.tasks[1], Failed(), "tcp://x:1") is True
     assert session.rows[1].status == "error"
     assert session.rows[1].error == ("the cluster could not run it (RuntimeError: worker "
