@@ -634,7 +634,9 @@ class _Session:
                 raise got["error"]
             outcome = got["outcome"]
         except Exception as exc:  # noqa: BLE001 - a lost worker or scheduler is the row
-            if getattr(exc, "reason", None) == _SCHEDULER_LOST:
+            if getattr(exc, "reason", None) == _SCHEDULER_LOST or (
+                    type(exc).__name__ == "CommClosedError" and address in str(exc)):
+                # (the second: the scheduler went while the result was being fetched)
                 reason = f"the scheduler at {address} was lost before the point finished"
             elif type(exc).__name__ == "KilledWorker":
                 reason = f"every worker that ran it was lost ({exc})"

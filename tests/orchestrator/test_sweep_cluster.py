@@ -234,3 +234,15 @@ def test_a_finished_point_whose_result_cannot_be_fetched_is_waited_for_again(all
     assert session.rows[1].status == "error"
     assert session.rows[1].error == ("the cluster could not run it (RuntimeError: worker "
                                      "said no)")
+
+    class CommClosedError(OSError):  # distributed's, by name: the scheduler went mid-fetch
+        pass
+
+    class Cut:
+        def result(self, timeout=None):
+            raise CommClosedError("in <TCP (closed) ConnectionPool.gather local=tcp://"
+                                  "127.0.0.1:2 remote=tcp://x:1>: ConnectionResetError")
+
+    session.rows.clear()
+    assert session._finished(plan.tasks[0], Cut(), "tcp://x:1") is True
+    assert session.rows[0].error == "the scheduler at tcp://x:1 was lost before the point finished"
