@@ -372,8 +372,8 @@ class SlidingModeCore:
             start = theta if self.theta_start is None else self.theta_start
             ref, ref_rate, ref_acc = approach_reference(t - p.t_on, start, p.theta_d,
                                                         p.approach_time)
-            e, edot = theta - ref, theta_dot - ref_rate
-            s = edot + p.lam * e
+            # the same surface about the moving reference
+            e, edot, s = sliding_variable(theta, theta_dot - ref_rate, ref, p.lam)
         else:
             ref_rate = ref_acc = 0.0
             e, edot, s = sliding_variable(theta, theta_dot, p.theta_d, p.lam)
