@@ -2,26 +2,64 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 from pathlib import Path
 
 import click
 
-__all__ = ["main"]
+__all__ = ["main", "LazyGroup"]
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class LazyGroup(click.Group):
+    """A click group whose commands named in ``lazy_commands`` are imported when used.
+
+    Each command's module is imported only when that command runs (or is listed by
+    ``--help``): a ``cosim run`` does not pay for the imports of ``robustness``,
+    ``sweep`` or ``export``.
+
+    Parameters
+    ----------
+    lazy_commands : mapping of str to str
+        Command name -> ``"module:attribute"`` of its :class:`click.Command`.
+    """
+
+    def __init__(self, *args, lazy_commands: dict[str, str] | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.lazy_commands = dict(lazy_commands or {})
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *self.lazy_commands})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in self.lazy_commands and cmd_name not in self.commands:
+            module, attribute = self.lazy_commands[cmd_name].split(":")
+            self.add_command(getattr(importlib.import_module(module), attribute), cmd_name)
+        return super().get_command(ctx, cmd_name)
+
+    def resolve_all(self) -> None:
+        """Import every lazy command (for tools that read :attr:`commands`: the docs)."""
+        for name in self.lazy_commands:
+            self.get_command(click.Context(self), name)
+        for command in self.commands.values():
+            if isinstance(command, LazyGroup):
+                command.resolve_all()
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]},
+             lazy_commands={"export": "flexlink.cli_export:export",
+                            "sweep": "flexlink.cli_sweep:sweep",
+                            "plot": "flexlink.cli_plot:plot",
+                            "paper": "flexlink.cli_paper:paper",
+                            "robustness": "flexlink.cli_robustness:robustness"})
 @click.version_option(package_name="flexlink")
 def main() -> None:
     """FMI co-simulation of a single-link flexible robot arm (Chalhoub et al. 2006)."""
 
 
-@main.group()
+@main.group(cls=LazyGroup, lazy_commands={"check": "flexlink.cli_check:check"})
 def fmus() -> None:
     """Build and inspect flexlink's FMUs."""
-
-
-fmus.add_command(__import__("flexlink.cli_check", fromlist=["check"]).check)  # fmus check
 
 
 @fmus.command("build")
@@ -153,13 +191,6 @@ def _recording_problem(path: Path) -> str | None:
         return str(exc)
     return None
 
-
-main.add_command(__import__("flexlink.cli_export", fromlist=["export"]).export)  # export
-main.add_command(__import__("flexlink.cli_sweep", fromlist=["sweep"]).sweep)  # sweep
-main.add_command(__import__("flexlink.cli_plot", fromlist=["plot"]).plot)  # plot
-main.add_command(__import__("flexlink.cli_paper", fromlist=["paper"]).paper)  # paper
-main.add_command(  # robustness
-    __import__("flexlink.cli_robustness", fromlist=["robustness"]).robustness)
 
 
 if __name__ == "__main__":  # ``python -m flexlink.cli``: the same as the console script

@@ -10,6 +10,7 @@ Python process (:func:`python_record`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
@@ -114,23 +115,35 @@ def shared_libpython() -> Path | None:
 def python_folders() -> list[str]:
     """The ``site-packages`` folders holding numpy, scipy and pythonfmu for this Python.
 
-    Found from the installed distributions' metadata, not from ``sys.path``: in a
-    process that has loaded an FMU, pythonfmu's runtime has put the FMU's
-    ``resources/`` (with a copy of pythonfmu, without its binaries) ahead of
-    site-packages, and an import search would find that copy.
+    The first folder on ``sys.path`` holding the package beside its installed
+    metadata (``<name>-<version>.dist-info``): in a process that has loaded an FMU,
+    pythonfmu's runtime has put the FMU's ``resources/`` (with a copy of pythonfmu,
+    without its binaries, and no metadata) ahead of site-packages, and an import
+    search would find that copy. Neither imports the packages (scipy takes 0.1 s)
+    nor :mod:`importlib.metadata` (20-40 ms of every command's start-up).
     """
-    from importlib.metadata import PackageNotFoundError, distribution
-
     folders: list[str] = []
     for name in ("numpy", "scipy", "pythonfmu"):
-        try:  # where it is, without importing it (scipy takes 0.1 s)
-            folder = str(Path(distribution(name).locate_file("")).resolve())
-        except PackageNotFoundError:
-            raise RuntimeError(f"{name} is not installed in this Python "
-                               f"({sys.executable})") from None
+        folder = _installed_folder(name)
+        if folder is None:
+            raise RuntimeError(f"{name} is not installed in this Python ({sys.executable})")
         if folder not in folders:
             folders.append(folder)
     return folders
+
+
+def _installed_folder(name: str) -> str | None:
+    """The first ``sys.path`` folder with package ``name`` and its distribution's metadata."""
+    for entry in sys.path:
+        folder = Path(entry or os.curdir)
+        if not (folder / name).is_dir():
+            continue
+        with contextlib.suppress(OSError):
+            if any(child.name.startswith(f"{name}-")
+                   and child.name.endswith((".dist-info", ".egg-info"))
+                   for child in os.scandir(folder)):
+                return str(folder.resolve())
+    return None
 
 
 @functools.cache

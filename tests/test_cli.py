@@ -355,3 +355,19 @@ def test_view_refuses_a_corrupt_recording_and_reports_a_failing_viewer(runner, t
         assert corrupt.exit_code == 2, corrupt.output
         assert "is not a readable Rerun recording" in corrupt.output
         assert not called.exists()  # the viewer was never started
+
+
+def test_help_lists_every_command_though_most_load_when_used():
+    """``--help`` names each command; a ``cosim run`` imports none of the others' modules."""
+    result = CliRunner().invoke(main, ["--help"])
+    assert result.exit_code == 0
+    for command in ("cosim", "export", "fmus", "paper", "plant", "plot", "robustness",
+                    "sweep", "view"):
+        assert f"\n  {command} " in result.output
+    probe = ("import sys; from flexlink.cli import main; "
+             "main(['cosim', 'run', '--help'], standalone_mode=False); "
+             "print(' '.join(sorted(m for m in sys.modules if m.startswith('flexlink.cli_') "
+             "or m in ('flexlink.robustness', 'importlib.metadata'))))")
+    loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=True).stdout.split("\n")[-2].split()
+    assert loaded == ["flexlink.cli_cosim", "flexlink.cli_scenario"]

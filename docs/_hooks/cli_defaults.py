@@ -1,4 +1,7 @@
-"""MkDocs hook: readable defaults in the command reference that mkdocs-click writes.
+"""MkDocs hook: every command in the reference, with readable defaults.
+
+The CLI imports most commands only when they run (``flexlink.cli.LazyGroup``);
+mkdocs-click reads a group's ``commands``, so they are all imported first.
 
 With click >= 8.2 a flag without a default reaches mkdocs-click as click's ``UNSET``
 sentinel, which it prints as ``Sentinel.UNSET``; an option whose default is ``None`` (it
@@ -10,6 +13,13 @@ the default that applies).
 from __future__ import annotations
 
 _CELLS = {"<td><code>Sentinel.UNSET</code></td>": "<td>off</td>", "<td>None</td>": "<td>-</td>"}
+
+
+def on_config(config, **_kwargs):
+    from flexlink.cli import main
+
+    main.resolve_all()
+    return config
 
 
 def on_page_content(html: str, page, **_kwargs) -> str:
