@@ -10,6 +10,9 @@ in each round ("paired"), which a drift between rounds does not move:
 - the default job, ``flexlink cosim run --rerun off`` and ``--rerun save``, whole
   process; its loop (µs per step, from the run's own ``summary.json``) and the
   real-time factor;
+- ``--rerun save`` with the recording process started when the command asks for
+  it instead of before the imports (the entry point reads ``argv`` ahead of click
+  only for that early start);
 - its start-up, ``flexlink cosim run --rerun off --stop 0.001``;
 - the floor of any Python master on fmpy: ``python -c "import numpy, fmpy"``;
 - the hand-written in-process reference runner on the same scenario (the same slave
@@ -52,6 +55,17 @@ nanos = [int(round(float(x) * 1e9)) for x in sys.argv[2:4]]
 execution = CosimExecution.from_ssp_file(sys.argv[1], step_size=nanos[0])
 if not execution.simulate_until(nanos[1]):
     sys.exit("libcosim: the run failed")
+"""
+
+#: ``cosim run`` without the Rerun process started before the imports (the one piece
+#: of the command line the entry point reads ahead of click: is it measured to matter?)
+_NO_EARLY_RERUN = """
+import sys
+from flexlink.orchestrator import rerun_process
+rerun_process.prestart = lambda: None
+sys.argv = ["flexlink", *sys.argv[1:]]
+from flexlink.entry import main
+main()
 """
 
 
@@ -98,6 +112,8 @@ def main() -> None:
                         "--out", out],
             "off": [*FLEXLINK, "cosim", "run", "--rerun", "off", "--out", out],
             "save": [*FLEXLINK, "cosim", "run", "--rerun", "save", "--out", out],
+            "save-late": [sys.executable, "-c", _NO_EARLY_RERUN, "cosim", "run", "--rerun",
+                          "save", "--out", out],
         }
         if peers:
             # the exported loop's constants: the Jacobi set over the FMUs' defaults
@@ -131,6 +147,9 @@ def main() -> None:
     print(f"  cosim run --rerun save           {m['save']:7.3f} s   "
           f"{100 * (m['save'] / m['off'] - 1):+5.1f} % over --rerun off; "
           f"{paired(walls['save'], walls['off'])}")
+    print(f"  the same, recorder started late  {m['save-late']:7.3f} s   (not before the "
+          f"imports: the entry point's argv check) early / late "
+          f"{paired(walls['save'], walls['save-late'])}")
     print(f"  start-up (--stop 0.001)          {m['startup']:7.3f} s   "
           f"{m['startup'] / m['floor']:4.2f}x the floor; "
           f"{paired(walls['startup'], walls['floor'])}")
