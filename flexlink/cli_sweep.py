@@ -145,7 +145,7 @@ def _sweep(ctx, *, grid, samples, seed, max_points, workers, scheduler, connect_
     from flexlink.orchestrator.scenario import UnusableEnvironmentError
     from flexlink.orchestrator.stopping import exit_code_for
     from flexlink.orchestrator.sweep import MAX_POINTS, SweepStopped, plan_sweep, run_sweep
-    from flexlink.orchestrator.sweep.engine import CLUSTER_TIMEOUT, CONNECT_TIMEOUT
+    from flexlink.orchestrator.sweep.cluster import CLUSTER_TIMEOUT, CONNECT_TIMEOUT
 
     problems: list[str] = []
     if max_points is not None and max_points < 1:

@@ -14,13 +14,15 @@ The Python interface (what ``flexlink sweep`` and ``flexlink paper`` call)::
 Modules: :mod:`.spec` (axes, grid and samples, the ``[sweep]`` table),
 :mod:`.plan` (every point made and checked before anything runs),
 :mod:`.worker` (one point on a Dask worker, FMU instances reused),
-:mod:`.engine` (the cluster, submission, rows as points finish),
+:mod:`.cluster` (reaching or starting the Dask cluster, watching its workers),
+:mod:`.engine` (submission, rows as points finish, stops),
 :mod:`.output` (``sweep.csv``, ``sweep.json``, kept run folders, resume),
 :mod:`.progress` (the progress bar),
 :mod:`.worker_logs` (the shutdown race left out of a local cluster's logs).
 """
 
-from .engine import SchedulerError, SweepResult, dask_client, default_workers, run_sweep
+from .cluster import SchedulerError, dask_client, default_workers
+from .engine import SweepResult, run_sweep
 from .output import METRIC_COLUMNS, PointRow
 from .plan import PointTask, SweepPlan, SweepStopped, plan_sweep
 from .spec import MAX_POINTS, Axis, SweepSpec, parse_axis, sweep_from_table

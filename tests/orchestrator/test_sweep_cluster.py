@@ -19,7 +19,7 @@ import pytest
 from flexlink.orchestrator.scenario import ScenarioOptions
 from flexlink.orchestrator.stopping import StopRequest
 from flexlink.orchestrator.sweep import SchedulerError, SweepSpec, dask_client, run_sweep
-from flexlink.orchestrator.sweep.engine import CLUSTER_TIMEOUT, CONNECT_TIMEOUT, probe_scheduler
+from flexlink.orchestrator.sweep.cluster import CLUSTER_TIMEOUT, CONNECT_TIMEOUT, probe_scheduler
 
 from tests.orchestrator.listeners import closed_port, dask_processes, http_server, listener
 
