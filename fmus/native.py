@@ -150,17 +150,25 @@ def _installed_folder(name: str) -> str | None:
 def python_record() -> bytes:
     """What an FMU records of the Python building it (:data:`PYTHON_RECORD`).
 
-    Its version, its shared libpython (empty if it has none) and the folders of
-    :func:`python_folders`. In a host that is not a Python process the FMU's binary
-    loads that libpython (``FLEXLINK_LIBPYTHON`` overrides it) and, for a Python of
-    that version, puts the folders on its path after the host's ``PYTHONPATH``.
+    Its version, its shared libpython (empty if it has none), the folders of
+    :func:`python_folders` and its ``PYTHONHOME`` (``prefix[:exec_prefix]``). In a
+    host that is not a Python process the FMU's binary loads that libpython
+    (``FLEXLINK_LIBPYTHON`` overrides it), for a Python of that version puts the
+    folders on its path after the host's ``PYTHONPATH`` and, when the libpython is the
+    recorded one and the host sets no ``PYTHONHOME``, starts it with that home: else
+    Python would take its standard library from the first ``python3`` on the host's
+    ``PATH``, which may belong to another installation.
     """
     lib = shared_libpython()
+    home = sys.base_prefix if sys.base_exec_prefix == sys.base_prefix else (
+        f"{sys.base_prefix}{os.pathsep}{sys.base_exec_prefix}")
     lines = [
         "# The Python this FMU was built with, for hosts that are not Python processes:",
-        "# FLEXLINK_LIBPYTHON overrides libpython; PYTHONPATH comes before pythonpath.",
+        "# FLEXLINK_LIBPYTHON overrides libpython; PYTHONPATH comes before pythonpath;",
+        "# home is PYTHONHOME (unless the host sets it) when libpython is the one loaded.",
         f"version={sys.version_info.major}.{sys.version_info.minor}",
         f"libpython={lib or ''}",
         f"pythonpath={os.pathsep.join(python_folders())}",
+        f"home={home}",
     ]
     return ("\n".join(lines) + "\n").encode()

@@ -156,8 +156,12 @@ __attribute__((destructor)) static void release_inner(void) {
  * fmi2Instantiate) PYTHONPATH holds the host's own value first, then the recorded
  * site-packages, added only when the loaded Python has the recorded version (a
  * venv's packages are not on the path of the Python it was made from; another
- * version's compiled modules would not import). The environment is restored once
- * Python has read it.
+ * version's compiled modules would not import). PYTHONHOME, unless the host set it,
+ * is the recorded prefix when the recorded libpython is the one loaded: an embedded
+ * Python otherwise looks for its standard library beside the first `python3` on the
+ * host's PATH, which may be another installation (another patch release's stdlib and
+ * lib-dynload do not fit this libpython: "No module named 'math'"). The environment
+ * is restored once Python has read it.
  */
 typedef struct {
     int read;              /* 1: looked for (found or not) */
@@ -166,6 +170,7 @@ typedef struct {
     char version[32];      /* "3.11" */
     char libpython[4096];  /* empty: the building Python had no shared libpython */
     char pythonpath[16384];
+    char home[8192];       /* the building Python's PYTHONHOME: prefix[:exec_prefix] */
 } PythonRecord;
 
 static PythonRecord record;
@@ -209,6 +214,8 @@ static int read_record_file(const char* path) {
             snprintf(record.libpython, sizeof(record.libpython), "%s", value);
         else if (!strcmp(line, "pythonpath"))
             snprintf(record.pythonpath, sizeof(record.pythonpath), "%s", value);
+        else if (!strcmp(line, "home"))
+            snprintf(record.home, sizeof(record.home), "%s", value);
     }
     free(line);
     fclose(f);
@@ -265,6 +272,13 @@ static int load_libpython(const char* path, char* why, size_t size) {
 /* Python's symbols in the process: 1 if they are (loaded here if need be); else 0, and
  * what was tried in python_error. The caller holds start_lock (Python is not running). */
 static char python_error[6144];
+/* 1 once this binary has loaded the recorded libpython (directly or as the override). */
+static int loaded_recorded = 0;
+
+static int same_file(const char* a, const char* b) {
+    char ra[4096], rb[4096];
+    return realpath(a, ra) && realpath(b, rb) && !strcmp(ra, rb);
+}
 
 static int load_python(fmi2String resources) {
     if (python_in_process()) return 1;
@@ -272,13 +286,19 @@ static int load_python(fmi2String resources) {
     const char* chosen = getenv(LIBPYTHON_VARIABLE);
     char first[2048], second[3072], why[512];
     if (chosen && *chosen) {
-        if (load_libpython(chosen, why, sizeof(why))) return 1;
+        if (load_libpython(chosen, why, sizeof(why))) {
+            loaded_recorded = record.libpython[0] && same_file(chosen, record.libpython);
+            return 1;
+        }
         snprintf(first, sizeof(first), "%s=%.1024s: %s", LIBPYTHON_VARIABLE, chosen, why);
     } else {
         snprintf(first, sizeof(first), "%s is not set", LIBPYTHON_VARIABLE);
     }
     if (record.libpython[0]) {
-        if (load_libpython(record.libpython, why, sizeof(why))) return 1;
+        if (load_libpython(record.libpython, why, sizeof(why))) {
+            loaded_recorded = 1;
+            return 1;
+        }
         snprintf(second, sizeof(second), "the libpython the FMU was built with, %.1024s (%.1024s): %s",
                  record.libpython, record.file, why);
     } else if (record.found) {
@@ -293,7 +313,7 @@ static int load_python(fmi2String resources) {
 }
 
 static char* saved_path = NULL;
-static int path_changed = 0, path_existed = 0;
+static int path_changed = 0, path_existed = 0, home_changed = 0;
 /* For a failed import's message: what was put on the path, or why nothing was. */
 static char path_note[sizeof(record.pythonpath) + 256] = "";
 
@@ -303,6 +323,8 @@ static char path_note[sizeof(record.pythonpath) + 256] = "";
 static void add_recorded_path(fmi2String resources) {
     if (!python_in_process() || python_running()) return;
     read_record(resources);
+    if (loaded_recorded && record.home[0] && !getenv("PYTHONHOME"))
+        home_changed = setenv("PYTHONHOME", record.home, 1) == 0;
     if (!record.pythonpath[0]) {
         snprintf(path_note, sizeof(path_note), "the FMU records no site-packages (%.1024s)",
                  record.file[0] ? record.file : PYTHON_RECORD);
@@ -336,6 +358,8 @@ static void add_recorded_path(fmi2String resources) {
 }
 
 static void restore_path(void) {
+    if (home_changed) unsetenv("PYTHONHOME");
+    home_changed = 0;
     if (path_changed) {
         if (path_existed && saved_path) setenv("PYTHONPATH", saved_path, 1);
         else unsetenv("PYTHONPATH");

@@ -57,6 +57,8 @@ int main(int argc, char** argv) {
     if (!c) { printf("fmi2Instantiate returned NULL\n"); return 1; }
     const char* path = getenv("PYTHONPATH");
     printf("PYTHONPATH after instantiation: %s\n", path ? path : "(unset)");
+    const char* home = getenv("PYTHONHOME");
+    printf("PYTHONHOME after instantiation: %s\n", home ? home : "(unset)");
     if (argc == 8) {
         fmi2ValueReference in = atoi(argv[4]), out = atoi(argv[6]);
         fmi2Real u = atof(argv[5]), y = 0.0;
@@ -201,6 +203,68 @@ def test_with_no_environment_lines_a_c_host_runs_every_fmu_as_fmpy_does(
         assert 0.0 < want < 0.1  # the estimate moves toward the measurement
     else:
         assert want != 0.0  # the controller answers the 0.1 rad error
+
+
+def _another_installation(folder: Path) -> Path:
+    """The ``bin`` of a bogus Python installation: a ``python3`` beside an empty standard
+    library (``lib/python3.X/os.py`` and ``lib-dynload``, the landmarks Python's path
+    search looks for), as a host's PATH may lead to another Python than the FMU's."""
+    import sys
+
+    lib = folder / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
+    (lib / "lib-dynload").mkdir(parents=True)
+    (lib / "os.py").write_text("")
+    (folder / "bin").mkdir()
+    (folder / "bin" / "python3").write_text("#!/bin/sh\nexit 1\n")
+    (folder / "bin" / "python3").chmod(0o755)
+    return folder / "bin"
+
+
+@pytest.mark.parametrize("key", ["encoder", "observer"])
+def test_another_python3_first_on_the_hosts_path_changes_nothing(
+        c_host, all_fmus, descriptions, tmp_path, key):
+    """An embedded Python not told its home takes its standard library from beside the
+    first ``python3`` on PATH. The FMU starts the recorded libpython with the recorded
+    home, so a host whose PATH leads to another installation first (a system Python of
+    another release: "No module named 'math'"; here an empty one, which would abort
+    Python's start-up) runs the FMU exactly as fmpy does, and its environment is its own
+    again after instantiation."""
+    name_in, value, name_out = _DRIVEN[key]
+    variables = {v.name: v.valueReference for v in descriptions[key].modelVariables}
+    vr_in, vr_out = variables[name_in], variables[name_out]
+    env = _bare_env(PATH=f"{_another_installation(tmp_path)}:/usr/bin:/bin")
+    env.pop("PYTHONHOME", None)
+    proc = _run(c_host, all_fmus[key], env, str(vr_in), str(value), str(vr_out), "20")
+    got, status = _output(proc)
+    assert status == 0, proc.stdout
+    assert "PYTHONHOME after instantiation: (unset)" in proc.stdout
+    assert got == _through_fmpy(all_fmus[key], key, vr_in, value, vr_out, 20)
+
+
+def test_the_hosts_own_pythonhome_is_left_to_it(c_host, all_fmus, tmp_path):
+    """A PYTHONHOME the host sets wins over the record: pointed at the bogus installation,
+    Python cannot start (the host's choice, not overridden), and a right one runs."""
+    import sys
+
+    bogus = _another_installation(tmp_path).parent
+    proc = _run(c_host, all_fmus["encoder"], _bare_env(PYTHONHOME=str(bogus)))
+    assert proc.returncode != 0
+    assert "PYTHONHOME after instantiation" not in proc.stdout
+    proc = _run(c_host, all_fmus["encoder"], _bare_env(PYTHONHOME=sys.base_prefix))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"PYTHONHOME after instantiation: {sys.base_prefix}\n" in proc.stdout
+
+
+def test_the_record_names_the_building_pythons_home(all_fmus):
+    import sys
+
+    archive = open_fmu(all_fmus["csmc"])
+    record = dict(line.split("=", 1) for line in
+                  (Path(archive.unzipdir) / "resources" / PYTHON_RECORD).read_text().splitlines()
+                  if not line.startswith("#"))
+    assert record["home"].split(":") in ([sys.base_prefix], [sys.base_prefix, sys.base_exec_prefix])
+    assert (Path(record["home"].split(":")[0]) / "lib" /
+            f"python{record['version']}" / "os.py").is_file()
 
 
 def _broken_copy(all_fmus, tmp_path: Path, key: str, libpython: str | None) -> tuple:
