@@ -31,10 +31,10 @@
 #       FMI Library, the version the checker's CMakeLists pins; expat, minizip and zlib
 #       come with it (ThirdParty/).
 #
-# From the system (Debian packages): cmake >= 3.17, gcc, make, git, libxml2-dev (fmusim
+# From the system (Debian packages): cmake 3.17 to 3.x (not 4: see below), gcc, make, git, libxml2-dev (fmusim
 # validates model descriptions against the FMI schemas with it) and zlib1g-dev.
 #
-# Time on 2 cores: about 2 minutes (sundials' CVODE and FMI Library dominate).
+# Time on 2 shared cores: 1.5 to 2.5 minutes (sundials' CVODE and FMI Library dominate).
 set -euo pipefail
 
 usage() { echo "usage: $0 [--src SRC] OUT" >&2; exit 2; }
@@ -51,9 +51,29 @@ done
 OUT="$(mkdir -p "$1" && cd "$1" && pwd)"
 WORK="$OUT/work"
 JOBS="${JOBS:-2}"
+# CMake 3.x: FMI Library 2.0.3 reads targets' LOCATION (policy CMP0026), which CMake 4
+# no longer allows (a virtualenv's pip-installed cmake is often 4.x: the system's is used).
+CMAKE=""
+for candidate in "${CMAKE_COMMAND:-}" "$(command -v cmake || true)" /usr/bin/cmake /usr/local/bin/cmake; do
+    if [[ -n "$candidate" && -x "$candidate" ]] \
+            && [[ "$("$candidate" --version | head -n 1)" =~ version\ 3\.(1[7-9]|[2-9][0-9]) ]]; then
+        CMAKE="$candidate"; break
+    fi
+done
+[[ -n "$CMAKE" ]] || { echo "error: needs CMake 3.17 to 3.x (set CMAKE_COMMAND); found" \
+    "$(cmake --version 2>/dev/null | head -n 1 || echo none)" >&2; exit 1; }
+# ExternalProject runs the cmake that configured it, so the choice holds all through.
+cmake() { "$CMAKE" "$@"; }
 rm -rf "$WORK"
 mkdir -p "$WORK" "$OUT/bin"
 : > "$OUT/VERSIONS.txt"
+
+# Run a build step with its output in WORK/<log>.log, shown (its end) only if it fails.
+logged() {
+    local log="$WORK/$1.log"
+    shift
+    "$@" >"$log" 2>&1 || { tail -n 60 "$log" >&2; echo "error: step failed, see $log" >&2; exit 1; }
+}
 
 # The git directory of owner/name: from SRC if it is there, else a clone into WORK.
 git_dir() {
@@ -86,7 +106,10 @@ export_source() {
             echo "error: $owner/$name tag $tag is $tagged, not the pinned $commit" >&2; exit 1; }
     fi
     mkdir -p "$dest"
-    git --git-dir="$gd" archive "$resolved" -- "$@" | tar -x -C "$dest"
+    # git reads the whole tree and names blobs a partial mirror lacks even when the
+    # paths asked for are complete: its messages go to a log, its status still counts.
+    git --git-dir="$gd" archive "$resolved" -- "$@" 2>"$WORK/archive-$name.log" | tar -x -C "$dest" \
+        || { cat "$WORK/archive-$name.log" >&2; exit 1; }
     echo "$owner/$name $tag $resolved" >> "$OUT/VERSIONS.txt"
 }
 
@@ -98,13 +121,13 @@ export_source LLNL sundials v7.3.0 cb681a4e3a46bcad903fb966284d6f53e85bdb94 "$WO
 export_source madler zlib v1.3.1 51b7f2abdade71cd9bb0e7a373ef2610ec6f9daf "$WORK/zlib"
 
 # CVODE alone, static, as Reference-FMUs' build/build_cvode.py configures it.
-cmake -S "$WORK/sundials" -B "$WORK/sundials-build" -DCMAKE_BUILD_TYPE=Release \
+logged sundials-configure cmake -S "$WORK/sundials" -B "$WORK/sundials-build" -DCMAKE_BUILD_TYPE=Release \
     -DCMAKE_INSTALL_PREFIX="$WORK/cvode" -DCMAKE_INSTALL_LIBDIR=lib \
     -DBUILD_SHARED_LIBS=OFF -DBUILD_STATIC_LIBS=ON -DBUILD_TESTING=OFF \
     -DBUILD_ARKODE=OFF -DBUILD_CVODES=OFF -DBUILD_IDA=OFF -DBUILD_IDAS=OFF -DBUILD_KINSOL=OFF \
     -DBUILD_CVODE=ON -DEXAMPLES_ENABLE_C=OFF -DEXAMPLES_INSTALL=OFF \
-    -DSUNDIALS_ENABLE_ERROR_CHECKS=OFF >"$WORK/sundials-configure.log"
-cmake --build "$WORK/sundials-build" --target install -j "$JOBS" >"$WORK/sundials-build.log"
+    -DSUNDIALS_ENABLE_ERROR_CHECKS=OFF
+logged sundials-build cmake --build "$WORK/sundials-build" --target install -j "$JOBS"
 
 # fmusim's CMakeLists expects static libxml2/zlib/CVODE under build/; compiling its source
 # list directly lets the system's libxml2 and zlib serve.
@@ -141,16 +164,17 @@ export_source modelon-community fmi-library 2.0.3 4076be18d2e5506cf2d5ef4af526d9
 sed -i -e '/GIT_REPOSITORY "https:\/\/github.com\/modelon-community\/fmi-library.git"/c\	DOWNLOAD_COMMAND ""' \
        -e '/^\tGIT_TAG 2.0.3$/d' \
        -e 's/-DFMILIB_BUILD_TESTS:BOOLEAN=ON/-DFMILIB_BUILD_TESTS:BOOLEAN=OFF/' "$C/CMakeLists.txt"
-grep -q 'DOWNLOAD_COMMAND ""' "$C/CMakeLists.txt" || { echo "error: could not patch the checker's CMakeLists" >&2; exit 1; }
+grep -q 'DOWNLOAD_COMMAND ""' "$C/CMakeLists.txt" \
+    || { echo "error: could not patch the checker's CMakeLists" >&2; exit 1; }
 # gcc >= 10 defaults to -fno-common; the 2017 sources define some globals in headers.
-cmake -S "$C" -B "$WORK/checker-build" -DCMAKE_BUILD_TYPE=Release \
-    -DCMAKE_C_FLAGS="-fcommon -w" -DFMUCHK_INSTALL_PREFIX="$OUT/bin" >"$WORK/checker-configure.log"
+logged checker-configure cmake -S "$C" -B "$WORK/checker-build" -DCMAKE_BUILD_TYPE=Release \
+    -DCMAKE_C_FLAGS="-fcommon -w" -DFMUCHK_INSTALL_PREFIX="$OUT/bin"
 # The CMakeLists asks SVN for the versions it prints with -v; name the pinned ones instead.
 printf '#define FMUCHK_VERSION "2.0.4+c704b98"\n#define FMIL_VERSION "2.0.3"\n' \
     > "$WORK/checker-build/fmu_checker_version.h"
-cmake --build "$WORK/checker-build" --target install -j "$JOBS" >"$WORK/checker-build.log"
+logged checker-build cmake --build "$WORK/checker-build" --target install -j "$JOBS"
 "$OUT/bin/fmuCheck.linux64" -v
 
 [[ "${KEEP_WORK:-0}" == 1 ]] || rm -rf "$WORK"
-echo "built: $OUT/bin/fmusim $OUT/bin/fmuCheck.linux64"
+echo "built in ${SECONDS} s: $OUT/bin/fmusim $OUT/bin/fmuCheck.linux64"
 cat "$OUT/VERSIONS.txt"

@@ -214,6 +214,7 @@ def compare(reference: Path, result: Path, experiment: Experiment
 def run_one(host: str, exe: Path, key: str, fmu: Path, ref_dir: Path, work: Path) -> HostRun:
     """``fmu`` through ``host`` with its reference's inputs; compared with the reference."""
     model = MODELS[key]
+    exe, fmu, ref_dir, work = (path.resolve() for path in (exe, fmu, ref_dir, work))
     experiment = read_experiment(ref_dir / f"{model}_ref.opt")
     folder = work / host / key
     folder.mkdir(parents=True, exist_ok=True)
@@ -290,6 +291,10 @@ def main(argv: list[str] | None = None) -> int:
                         "temporary folder, kept)")
     parser.add_argument("--json", type=Path, help="also write the runs as JSON to this file")
     args = parser.parse_args(argv)
+    # Each host runs in its own working folder: every path it gets is absolute.
+    for name in ("hosts", "fmus", "ref_dir", "work"):
+        if getattr(args, name) is not None:
+            setattr(args, name, getattr(args, name).resolve())
 
     hosts = args.host or list(HOSTS)
     executables = {host: args.hosts / HOSTS[host] for host in hosts}
