@@ -23,7 +23,8 @@
 #       build/build_cvode.py downloads; Debian's libsundials-dev is 6.x, whose API differs).
 #   madler/zlib                       v1.3.1   51b7f2abdade71cd9bb0e7a373ef2610ec6f9daf
 #       contrib/minizip, compiled into fmusim (the version its CMakeLists names).
-#   modelica-tools/FMUComplianceChecker  master after 2.0.4  c704b983b979f57681a5322889360b7688248088
+#   modelica-tools/FMUComplianceChecker
+#                        master after 2.0.4  c704b983b979f57681a5322889360b7688248088
 #       The checker's sources are those of release 2.0.4 (the commits after it change licence
 #       headers and the CMakeLists, which takes FMI Library from git instead of a dead SVN
 #       server); development of the checker has stopped since.
@@ -31,8 +32,15 @@
 #       FMI Library, the version the checker's CMakeLists pins; expat, minizip and zlib
 #       come with it (ThirdParty/).
 #
-# From the system (Debian packages): cmake 3.17 to 3.x (not 4: see below), gcc, make, git, libxml2-dev (fmusim
-# validates model descriptions against the FMI schemas with it) and zlib1g-dev.
+# From the system (Debian packages): cmake 3.17 to 3.x (not 4: FMI Library 2.0.3 reads
+# targets' LOCATION), gcc, make, git, libxml2-dev (fmusim validates model descriptions
+# against the FMI schemas with it; Debian 12 has 2.9.14 where v0.0.39 links 2.14.1 statically)
+# and zlib1g-dev.
+#
+# What differs from the upstream builds: fmusim is compiled by one gcc command from the
+# source list of its CMakeLists (which wants static libxml2, zlib and CVODE under build/);
+# the checker's CMakeLists is patched to skip its download step and FMI Library's tests,
+# and its version header names the pinned versions instead of asking SVN.
 #
 # Time on 2 shared cores: 1.5 to 2.5 minutes (sundials' CVODE and FMI Library dominate).
 set -euo pipefail
@@ -42,7 +50,7 @@ SRC=""
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --src) SRC="${2:?--src needs a folder}"; shift 2 ;;
-        -h|--help) sed -n '2,40p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,45p' "$0" | sed -e 's/^# //' -e 's/^#$//'; exit 0 ;;
         -*) usage ;;
         *) break ;;
     esac
@@ -99,12 +107,10 @@ export_source() {
     gd="$(git_dir "$owner" "$name")"
     resolved="$(git --git-dir="$gd" rev-parse --verify --quiet "$commit^{commit}")" || {
         echo "error: $owner/$name has no commit $commit ($tag)" >&2; exit 1; }
-    if [[ "$tag" != -* ]]; then
-        local tagged
-        tagged="$(git --git-dir="$gd" rev-parse --verify --quiet "$tag^{commit}" || true)"
-        [[ -z "$tagged" || "$tagged" == "$resolved" ]] || {
-            echo "error: $owner/$name tag $tag is $tagged, not the pinned $commit" >&2; exit 1; }
-    fi
+    local tagged  # a label that is no tag (master-after-2.0.4) is not checked
+    tagged="$(git --git-dir="$gd" rev-parse --verify --quiet "$tag^{commit}" || true)"
+    [[ -z "$tagged" || "$tagged" == "$resolved" ]] || {
+        echo "error: $owner/$name tag $tag is $tagged, not the pinned $commit" >&2; exit 1; }
     mkdir -p "$dest"
     # git reads the whole tree and names blobs a partial mirror lacks even when the
     # paths asked for are complete: its messages go to a log, its status still counts.
@@ -156,7 +162,7 @@ mkdir -p "$WORK/fmusim-obj"
 
 # ---------------------------------------------------------------- fmuCheck
 C="$WORK/FMUComplianceChecker"
-export_source modelica-tools FMUComplianceChecker - c704b983b979f57681a5322889360b7688248088 "$C"
+export_source modelica-tools FMUComplianceChecker master-after-2.0.4 c704b983b979f57681a5322889360b7688248088 "$C"
 export_source modelon-community fmi-library 2.0.3 4076be18d2e5506cf2d5ef4af526d93148947925 "$C/FMIL"
 
 # The checker's ExternalProject clones FMI Library into FMIL/: it is there already, so the

@@ -310,6 +310,10 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         parser.error(f"--fmus {args.fmus}: missing {', '.join(missing)}")
 
+    for host, exe in executables.items():
+        flag = "--version" if host == "fmusim" else "-v"
+        version = subprocess.run([str(exe), flag], capture_output=True, text=True, timeout=60)
+        print(f"{host}: {(version.stdout + version.stderr).strip().splitlines()[0]}")
     env = clean_environment(work / "scratch")
     print(f"environment of the hosts: PATH={env['PATH']}, HOME and TMPDIR a scratch folder, "
           "LC_ALL=C; nothing else")
