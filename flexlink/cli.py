@@ -28,8 +28,14 @@ fmus.add_command(__import__("flexlink.cli_check", fromlist=["check"]).check)  # 
 @click.argument("names", nargs=-1)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("build/fmus"), show_default=True, help="Destination folder.")
-def fmus_build(names: tuple[str, ...], out_dir: Path) -> None:
-    """Build the FMUs NAMES (all by default) into OUT, reproducibly from the sources."""
+@click.option("--fmi", type=click.Choice(["2", "3"]), default="2", show_default=True,
+              help="FMI standard of the FMUs: 2 (FMI 2.0) or 3 (FMI 3.0 co-simulation).")
+def fmus_build(names: tuple[str, ...], out_dir: Path, fmi: str) -> None:
+    """Build the FMUs NAMES (all by default) into OUT, reproducibly from the sources.
+
+    The FMI 2.0 and FMI 3.0 FMUs are built from the same variable tables and cores,
+    and have the same file names: build them into different folders.
+    """
     from flexlink.fmus.build import FMU_SPECS, build_all
 
     unknown = [n for n in names if n not in FMU_SPECS]
@@ -38,7 +44,7 @@ def fmus_build(names: tuple[str, ...], out_dir: Path) -> None:
             f"unknown FMU(s) {', '.join(unknown)}; allowed: {', '.join(sorted(FMU_SPECS))}",
             param_hint="NAMES",
         )
-    for name, path in build_all(out_dir, list(names) or None).items():
+    for name, path in build_all(out_dir, list(names) or None, int(fmi)).items():
         click.echo(f"{name}: {path}")
 
 

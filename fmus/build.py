@@ -56,8 +56,9 @@ from .reproducible_zip import write_zip
 from .table import Variable, number_text
 from .vendoring import ROOT_PACKAGE, module_file, read_index, vendored_modules, write_index
 
-__all__ = ["FmuSpec", "FMU_SPECS", "build_fmu", "build_all", "cached_fmu", "cache_folder_name",
-           "cached_plant_kernel", "model_description_xml", "vendored_modules"]
+__all__ = ["FmuSpec", "FMU_SPECS", "FMI_VERSIONS", "build_fmu", "build_all", "cached_fmu",
+           "cache_folder_name", "cached_plant_kernel", "model_description_xml",
+           "model_description_xml3", "vendored_modules"]
 
 _FMUS_DIR = Path(__file__).resolve().parent
 #: The builder's own sources: they decide an FMU's bytes as much as the vendored ones.
@@ -86,14 +87,23 @@ class FmuSpec:
     key: str
     slave_module: str
 
-    def _modules(self) -> list[tuple[str, str]]:
-        """``(vendored relative path, module)`` of every vendored module."""
-        return [(str(Path(*m.split(".")[1:]).with_suffix(".py")), m)
-                for m in vendored_modules(f"{ROOT_PACKAGE}.{self.slave_module}")]
+    def _modules(self, fmi: int = 2) -> list[tuple[str, str]]:
+        """``(vendored relative path, module)`` of every vendored module.
 
-    def source_files(self, modules: list[tuple[str, str]] | None = None) -> dict[str, Path]:
+        FMI 3.0: the same modules, and those of the FMI 3.0 skeleton, which is
+        vendored as ``fmus/skeleton.py`` (the slaves import it by that name).
+        """
+        found = set(vendored_modules(f"{ROOT_PACKAGE}.{self.slave_module}"))
+        if fmi == 3:
+            found |= set(vendored_modules(_SKELETON3)) - {_SKELETON3}
+        return [(str(Path(*m.split(".")[1:]).with_suffix(".py")), m) for m in sorted(found)]
+
+    def source_files(self, modules: list[tuple[str, str]] | None = None,
+                     fmi: int = 2) -> dict[str, Path]:
         """Map of vendored relative paths to source files (``Path()``: an empty marker)."""
-        files = {rel: module_file(m) for rel, m in modules or self._modules()}
+        files = {rel: module_file(m) for rel, m in modules or self._modules(fmi)}
+        if fmi == 3:
+            files["fmus/skeleton.py"] = module_file(_SKELETON3)
         # Package markers for the root and every folder that holds a module.
         files["__init__.py"] = Path()
         for rel in list(files):
@@ -104,7 +114,7 @@ class FmuSpec:
             raise ValueError(f"{self.slave_module} does not import the FMU skeleton")
         return dict(sorted(files.items()))
 
-    def source_hash(self, index: Path | None = None) -> str:
+    def source_hash(self, index: Path | None = None, fmi: int = 2) -> str:
         """Hash of everything that determines the FMU's content.
 
         ``index`` (a JSON file, e.g. in the FMU cache) remembers the vendored
@@ -113,22 +123,24 @@ class FmuSpec:
         files changed, which the hash over them shows. So a start-up whose
         sources did not change reads the files and parses none.
         """
-        known = read_index(index).get(self.key) if index is not None else None
+        _check_fmi(fmi)
+        entry = self.key if fmi == 2 else f"{self.key}-fmi{fmi}"
+        known = read_index(index).get(entry) if index is not None else None
         if known is not None:
             try:
                 files = {rel: Path(path) for rel, path in known["files"]}
                 # the same files (not another install's), with the same contents
                 if (all(str(module_file(m)) == str(files[r]) for r, m in known["modules"])
-                        and _digest(files, self.key) == known["hash"]):
+                        and _digest(files, self.key, fmi) == known["hash"]):
                     return known["hash"]
             except (OSError, KeyError, TypeError, ValueError, AttributeError):
                 pass  # moved or changed sources: derive again
-        modules = self._modules()
-        files = self.source_files(modules)
-        digest = _digest(files, self.key)
+        modules = self._modules(fmi)
+        files = self.source_files(modules, fmi)
+        digest = _digest(files, self.key, fmi)
         if index is not None:
-            write_index(index, self.key, {"files": [[r, str(p)] for r, p in files.items()],
-                                           "modules": modules, "hash": digest})
+            write_index(index, entry, {"files": [[r, str(p)] for r, p in files.items()],
+                                       "modules": modules, "hash": digest})
         return digest
 
     def slave_class(self):
@@ -137,11 +149,16 @@ class FmuSpec:
         return getattr(module, self.model_identifier)
 
 
-def _digest(files: dict[str, Path], key: str) -> str:
+def _digest(files: dict[str, Path], key: str, fmi: int = 2) -> str:
     digest = hashlib.sha256()
-    import pythonfmu
+    if fmi == 2:
+        import pythonfmu
 
-    digest.update(f"pythonfmu {pythonfmu.__version__}\n".encode())
+        digest.update(f"pythonfmu {pythonfmu.__version__}\n".encode())
+    else:
+        import pythonfmu3
+
+        digest.update(f"FMI {fmi}, pythonfmu3 {pythonfmu3.__version__}\n".encode())
     for source in _BUILDER_SOURCES:
         digest.update(source.read_bytes())
     for source, _ in C_LIBRARIES.get(key, ()):
@@ -150,6 +167,17 @@ def _digest(files: dict[str, Path], key: str) -> str:
         digest.update(rel.encode())
         digest.update(path.read_bytes() if path != Path() else b"")
     return digest.hexdigest()
+
+
+#: The FMI standards an FMU can be built for (``--fmi``).
+FMI_VERSIONS = (2, 3)
+#: The FMI 3.0 skeleton, vendored as ``fmus/skeleton.py`` into an FMI 3.0 FMU.
+_SKELETON3 = f"{ROOT_PACKAGE}.fmus.skeleton3"
+
+
+def _check_fmi(fmi: int) -> None:
+    if fmi not in FMI_VERSIONS:
+        raise ValueError(f"fmi = {fmi!r}: allowed are {', '.join(map(str, FMI_VERSIONS))}")
 
 
 FMU_SPECS: dict[str, FmuSpec] = {
@@ -272,9 +300,119 @@ def model_description_xml(slave_class, model_identifier: str, guid: str, version
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="utf-8") + b"\n"
 
 
-def _vendor(spec: FmuSpec, stage: Path, package: str) -> Path:
+#: FMI 2.0's capability flags -> FMI 3.0's name of each (None: FMI 3.0 has no such flag:
+#: inputs are held unless intermediate update is provided; there are no asynchronous
+#: steps and no memory-management callbacks).
+_FLAGS_3 = {
+    "needsExecutionTool": "needsExecutionTool",
+    "canHandleVariableCommunicationStepSize": "canHandleVariableCommunicationStepSize",
+    "canInterpolateInputs": None,
+    "maxOutputDerivativeOrder": "maxOutputDerivativeOrder",
+    "canRunAsynchronuously": None,
+    "canBeInstantiatedOnlyOncePerProcess": "canBeInstantiatedOnlyOncePerProcess",
+    "canNotUseMemoryManagementFunctions": None,
+    "canGetAndSetFMUstate": "canGetAndSetFMUState",
+    "canSerializeFMUstate": "canSerializeFMUState",
+    "providesDirectionalDerivative": "providesDirectionalDerivative",
+}
+#: FMI 3.0 flags with no FMI 2.0 counterpart: none of these features is offered.
+_ONLY_IN_3 = {"providesAdjointDerivatives": False, "hasEventMode": False,
+              "providesIntermediateUpdate": False,
+              "canReturnEarlyAfterIntermediateUpdate": False}
+#: The FMI 3.0 element of each table type.
+_TYPE_3 = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+
+
+def model_description_xml3(slave_class, model_identifier: str, token: str,
+                           version: str) -> bytes:
+    """Write an FMI 3.0 co-simulation model description from a slave class.
+
+    The same content as :func:`model_description_xml`'s, in FMI 3.0's terms:
+    ``Float64``/``Int32``/``Boolean``/``String`` variables (units on ``Float64``
+    only, as FMI 3.0 has them; a ``String``'s start value is a ``Start`` element),
+    the capability flags renamed (:data:`_FLAGS_3`), the instantiation token for
+    the GUID, and a ``ModelStructure`` naming value references: each output with
+    its declared feedthrough as ``dependencies`` (empty: none), and every output as
+    an initial unknown.
+    """
+    import pythonfmu3
+
+    variables: tuple[Variable, ...] = slave_class.VARIABLES
+    root = Element(
+        "fmiModelDescription",
+        {
+            "fmiVersion": "3.0",
+            "modelName": model_identifier,
+            "instantiationToken": token,
+            "description": slave_class.description,
+            "author": slave_class.author,
+            "version": version,
+            "license": slave_class.license,
+            "generationTool": f"flexlink {version} (pythonfmu3 {pythonfmu3.__version__})",
+            "variableNamingConvention": "flat",
+        },
+    )
+    flags = {_FLAGS_3[k]: _format(v, "Integer")
+             for k, v in slave_class.CO_SIMULATION_FLAGS.items() if _FLAGS_3[k]}
+    flags.update({k: _format(v, "Boolean") for k, v in _ONLY_IN_3.items()})
+    SubElement(root, "CoSimulation", {"modelIdentifier": model_identifier, **flags})
+    units = sorted({v.unit for v in variables if v.unit and v.type == "Real"} | {"s"})
+    if units:
+        defs = SubElement(root, "UnitDefinitions")
+        for unit in units:
+            node = SubElement(defs, "Unit", {"name": unit})
+            SubElement(node, "BaseUnit", {k: str(e) for k, e in _BASE_UNITS[unit].items()})
+    cats = SubElement(root, "LogCategories")
+    for name, text in slave_class.log_categories.items():  # FMI 3.0's status names
+        SubElement(cats, "Category", {"name": name, "description": text.replace("fmi2", "fmi3")})
+    SubElement(root, "DefaultExperiment",
+               {k: _format(v, "Real") for k, v in slave_class.DEFAULT_EXPERIMENT.items()})
+    mv = SubElement(root, "ModelVariables")
+    for vr, var in enumerate(variables):
+        attrs = {
+            "name": var.name,
+            "valueReference": str(vr),
+            "description": var.description,
+            "causality": var.causality,
+            "variability": var.resolved_variability,
+        }
+        if var.initial is not None:
+            attrs["initial"] = var.initial
+        if var.unit and var.type == "Real":
+            attrs["unit"] = var.unit
+        for bound in ("min", "max"):
+            if getattr(var, bound) is not None:
+                attrs[bound] = _format(getattr(var, bound), var.type)
+        has_start = var.causality in ("parameter", "input")
+        if has_start and var.type != "String":
+            attrs["start"] = _format(var.start, var.type)
+        node = SubElement(mv, _TYPE_3[var.type], attrs)
+        if has_start and var.type == "String":
+            SubElement(node, "Start", {"value": str(var.start)})
+    # FMI 3.0 wants its independent variable declared; after the table's, so that
+    # value references stay the table positions (as in the FMI 2.0 twin)
+    SubElement(mv, "Float64", {"name": "time", "valueReference": str(len(variables)),
+                               "description": "Simulation time", "causality": "independent",
+                               "variability": "continuous", "unit": "s"})
+    ms = SubElement(root, "ModelStructure")
+    vr_of = {var.name: vr for vr, var in enumerate(variables)}
+    outputs = [v for v in variables if v.causality == "output"]
+    for var in outputs:
+        attrs = {"valueReference": str(vr_of[var.name]),
+                 "dependencies": " ".join(str(vr_of[d]) for d in var.depends_on)}
+        if var.depends_on:
+            attrs["dependenciesKind"] = " ".join("dependent" for _ in var.depends_on)
+        SubElement(ms, "Output", attrs)
+    for var in outputs:
+        # as in FMI 2.0: no dependencies attribute, the initial values depend on all knowns
+        SubElement(ms, "InitialUnknown", {"valueReference": str(vr_of[var.name])})
+    indent(root, space="  ")
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + tostring(root, encoding="utf-8") + b"\n"
+
+
+def _vendor(spec: FmuSpec, stage: Path, package: str, fmi: int = 2) -> Path:
     pkg = stage / package
-    for rel, src in spec.source_files().items():
+    for rel, src in spec.source_files(fmi=fmi).items():
         dst = pkg / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
         if src == Path():
@@ -284,12 +422,16 @@ def _vendor(spec: FmuSpec, stage: Path, package: str) -> Path:
     return pkg
 
 
-def build_fmu(spec: FmuSpec, dest_dir: Path) -> Path:
-    """Build one FMU into ``dest_dir``; return the ``.fmu`` path.
+def build_fmu(spec: FmuSpec, dest_dir: Path, fmi: int = 2) -> Path:
+    """Build one FMU for FMI ``fmi`` (2 or 3) into ``dest_dir``; return the ``.fmu`` path.
 
-    The result depends only on the sources (and the pythonfmu version) and on the
-    building Python's record (:func:`~flexlink.fmus.native.python_record`).
+    The result depends only on the sources (and the pythonfmu or pythonfmu3
+    version) and on the building Python's record
+    (:func:`~flexlink.fmus.native.python_record`).
     """
+    _check_fmi(fmi)
+    if fmi == 3:
+        return _build_fmu3(spec, Path(dest_dir))
     from pythonfmu.builder import FmuBuilder
 
     import flexlink
@@ -327,6 +469,71 @@ def build_fmu(spec: FmuSpec, dest_dir: Path) -> Path:
                  for source, name in C_LIBRARIES.get(spec.key, ())}
         extra[f"resources/{PYTHON_RECORD}"] = python_record()
         _rewrite_archive(Path(built), target, xml, spec.model_identifier, shim, extra)
+    return target
+
+
+#: Where an FMI 3.0 FMU's Linux binaries are (FMI 3.0 names platforms as tuples).
+PLATFORM_3 = "x86_64-linux"
+
+
+def _build_fmu3(spec: FmuSpec, dest_dir: Path) -> Path:
+    """:func:`build_fmu` for FMI 3.0: the same vendored slave, pythonfmu3's runtime.
+
+    The entry script and the vendored package are named after the FMU, the
+    standard and the hash of the sources (``FlexlinkPlant_fmi3_<hash>``,
+    ``flexlink3_plant_<hash>``): pythonfmu3's runtime imports the script by its
+    module name once per process, so names shared with another FMU (the FMI 2.0
+    twin, another version) would hand one FMU the other's classes.
+    """
+    from pythonfmu3.builder import FmuBuilder
+
+    import flexlink
+
+    digest = spec.source_hash(fmi=3)
+    package = f"flexlink3_{spec.key}_{digest[:12]}"
+    script_module = f"{spec.model_identifier}_fmi3_{digest[:12]}"
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="flexlink_build3_") as tmp:
+        tmp_path = Path(tmp)
+        stage = tmp_path / "stage"
+        stage.mkdir()
+        vendored = _vendor(spec, stage, package, fmi=3)
+        _add_matrix_exponentials(spec, vendored)
+        script = stage / f"{script_module}.py"
+        # pythonfmu3 finds the slave class by a line "class <name>(... Fmi3Slave ...):"
+        script.write_text(
+            f'"""FMU entry point generated by flexlink.fmus.build (FMI 3.0)."""\n'
+            f"from pythonfmu3 import Fmi3Slave\n\n"
+            f"from {package}.{spec.slave_module} import {spec.model_identifier} as _Slave\n\n\n"
+            f"class {spec.model_identifier}(_Slave, Fmi3Slave):\n"
+            f'    """The class pythonfmu3\'s runtime instantiates: the vendored slave."""\n\n\n'
+            f'__all__ = ["{spec.model_identifier}"]\n'
+        )
+        try:
+            built = FmuBuilder.build_FMU(script, dest=tmp_path / "out", project_files=[vendored])
+        finally:  # the build imported them from the stage, which is about to go
+            for name in [m for m in sys.modules
+                         if m.split(".")[0] in (package, script_module)]:
+                del sys.modules[name]
+        xml = model_description_xml3(
+            spec.slave_class(),
+            spec.model_identifier,
+            token="{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"flexlink:{digest}")) + "}",
+            version=flexlink.__version__,
+        )
+        target = dest_dir / f"{spec.model_identifier}.fmu"
+        extra = {f"binaries/{PLATFORM_3}/{name}": compile_library(source, tmp_path / name)
+                 for source, name in C_LIBRARIES.get(spec.key, ())}
+        extra[f"resources/{PYTHON_RECORD}"] = python_record()
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(built) as zin:
+            entries = {info.filename: zin.read(info) for info in zin.infolist()
+                       if info.filename != "modelDescription.xml" and not info.is_dir()}
+        entries["modelDescription.xml"] = xml
+        entries.update(extra)
+        entries.update(_bytecode(entries))
+        write_zip(buffer, entries, executable=lambda name: name.startswith("binaries/"))
+        target.write_bytes(buffer.getvalue())
     return target
 
 
@@ -424,13 +631,15 @@ def _rewrite_archive(
     dst.write_bytes(buffer.getvalue())
 
 
-def build_all(dest_dir: Path, names: list[str] | None = None) -> dict[str, Path]:
-    """Build the named FMUs (all by default) into ``dest_dir``."""
+def build_all(dest_dir: Path, names: list[str] | None = None, fmi: int = 2
+              ) -> dict[str, Path]:
+    """Build the named FMUs (all by default) for FMI ``fmi`` into ``dest_dir``."""
+    _check_fmi(fmi)
     chosen = list(FMU_SPECS) if not names else names
     unknown = [n for n in chosen if n not in FMU_SPECS]
     if unknown:
         raise ValueError(f"unknown FMU(s) {unknown}: allowed are {sorted(FMU_SPECS)}")
-    return {name: build_fmu(FMU_SPECS[name], dest_dir) for name in chosen}
+    return {name: build_fmu(FMU_SPECS[name], dest_dir, fmi) for name in chosen}
 
 
 def cache_folder_name(source_hash: str) -> str:
@@ -440,24 +649,27 @@ def cache_folder_name(source_hash: str) -> str:
     return hashlib.sha256(source_hash.encode() + python_record()).hexdigest()[:16]
 
 
-def cached_fmu(name: str, cache_dir: Path | None = None) -> Path:
-    """Path of the FMU ``name`` built from the current sources, building if needed."""
+def cached_fmu(name: str, cache_dir: Path | None = None, fmi: int = 2) -> Path:
+    """Path of the FMU ``name`` for FMI ``fmi`` built from the current sources, building
+    if needed."""
     if name not in FMU_SPECS:
         raise ValueError(f"unknown FMU {name!r}: allowed are {sorted(FMU_SPECS)}")
+    _check_fmi(fmi)
     spec = FMU_SPECS[name]
     root = (cache_dir or default_cache_dir()) / "fmus"
-    source_hash = spec.source_hash(index=root / "vendored-modules.json")
+    source_hash = spec.source_hash(index=root / "vendored-modules.json", fmi=fmi)
     folder = root / cache_folder_name(source_hash)
     target = folder / f"{spec.model_identifier}.fmu"
     if not target.exists():
         # 3 to 6 s an FMU, once per version of the sources: said, not silent
-        print(f"flexlink: building the {name} FMU ({spec.model_identifier}) on first use of "
-              "these sources ...", end="", file=sys.stderr, flush=True)
+        standard = "" if fmi == 2 else f" FMI {fmi}.0"
+        print(f"flexlink: building the {name}{standard} FMU ({spec.model_identifier}) on first "
+              "use of these sources ...", end="", file=sys.stderr, flush=True)
         started = time.monotonic()
         folder.mkdir(parents=True, exist_ok=True)
         try:
             with tempfile.TemporaryDirectory(dir=folder) as tmp:
-                built = build_fmu(spec, Path(tmp))
+                built = build_fmu(spec, Path(tmp), fmi)
                 built.replace(target)  # atomic: concurrent builders never see half a file
         finally:
             print(f" {'done' if target.exists() else 'failed'} in "

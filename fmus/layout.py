@@ -61,7 +61,8 @@ class SetPlan(NamedTuple):
 class Layout:
     """What a variable table implies, computed once per slave class."""
 
-    def __init__(self, cls: type, variables: tuple[Variable, ...]) -> None:
+    def __init__(self, cls: type, variables: tuple[Variable, ...], prefix: str = "fmi2",
+                 type_names: dict[str, str] | None = None) -> None:
         names = [v.name for v in variables]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
@@ -71,6 +72,10 @@ class Layout:
         if odd:
             raise TypeError(f"{cls.__name__}.VARIABLES: unknown type or causality of {odd}")
         self.model = cls.__name__
+        #: how the standard spells its calls and its types (in messages): FMI 2.0's
+        #: fmi2GetReal is FMI 3.0's fmi3GetFloat64
+        self.prefix = prefix
+        self.type_names = dict(type_names or {t: t for t in TYPES})
         self.names = tuple(names)
         #: the FMI type of each value reference (its position in the table)
         self.types = tuple(v.type for v in variables)
@@ -121,13 +126,16 @@ class Layout:
             index = operator.index(vr)
         except TypeError:
             index = -1
-        verb, call = ("read", "fmi2Get") if tried is None else ("set", "fmi2Set")
-        refused = f"{call}{type_name} of value reference {index if index >= 0 else repr(vr)}"
+        verb, call = ("read", "Get") if tried is None else ("set", "Set")
+        call = self.prefix + call
+        spelt = self.type_names
+        refused = (f"{call}{spelt.get(type_name, type_name)} of value reference "
+                   f"{index if index >= 0 else repr(vr)}")
         refused += "" if tried is None else f" to {tried}"
         if not 0 <= index < len(self.names):
             return (f"{refused} refused: no variable of {self.model} has that value reference "
                     f"(they are 0 to {len(self.names) - 1})")
-        actual = self.types[index]
+        actual = spelt[self.types[index]]
         article = "an" if actual[0] in "AEIOU" else "a"
         return (f"{self.names[index]} is {article} {actual}: {verb} it with {call}{actual} "
                 f"({refused} refused)")

@@ -1,4 +1,4 @@
-"""The FMI 2.0 co-simulation state machine of flexlink's slaves, and the one guard.
+"""The FMI 2.0 and 3.0 co-simulation state machine of flexlink's slaves, and the one guard.
 
 :class:`State` is where an instance is; :data:`ALLOWED_STATES` is the table of
 the states in which each FMI call is allowed (the model: Reference-FMUs'
@@ -13,8 +13,8 @@ import inspect
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["State", "ALLOWED_STATES", "CALLS_IN", "FMI_METHODS", "FmuError", "fmi_call",
-           "placeholders"]
+__all__ = ["State", "ALLOWED_STATES", "CALLS_IN", "FMI_METHODS", "ALLOWED_STATES_3",
+           "CALLS_IN_3", "FMI3_METHODS", "STATE_LABELS_3", "FmuError", "fmi_call", "placeholders"]
 
 
 class FmuError(ValueError):
@@ -89,6 +89,46 @@ FMI_METHODS = {
     "set_string": "fmi2SetString",
     "_get_fmu_state": "fmi2GetFMUstate",
     "_set_fmu_state": "fmi2SetFMUstate",
+}
+
+
+#: The states in which each FMI 3.0 co-simulation call is allowed (FMI 3.0, section
+#: 4.2.1, for the calls that reach the slave; as Reference-FMUs' src/fmi3Functions.c
+#: masks for an FMU without event mode, configuration mode or clocks). The same
+#: machine as FMI 2.0's: setting inputs in the error state is allowed for the same
+#: reason, and there is no fmi3SetupExperiment (its arguments come with
+#: fmi3EnterInitializationMode). fmi3GetInt64/UInt64 and fmi3SetInt64/UInt64 reach
+#: the slave too (a table has no such variable: they are refused by type).
+ALLOWED_STATES_3: dict[str, frozenset[State]] = {
+    "fmi3EnterInitializationMode": frozenset({_I}),
+    "fmi3ExitInitializationMode": frozenset({_M}),
+    "fmi3DoStep": frozenset({_S}),
+    "fmi3Terminate": frozenset({_S}),
+    "fmi3Reset": _EVERY_STATE,
+    **{f"fmi3Get{t}": _READABLE for t in ("Float64", "Int32", "Int64", "UInt64", "Boolean",
+                                           "String")},
+    **{f"fmi3Set{t}": _WRITABLE for t in ("Float64", "Int32", "Int64", "UInt64", "Boolean",
+                                           "String")},
+    "fmi3GetFMUState": _EVERY_STATE,
+    "fmi3SetFMUState": _EVERY_STATE,
+}
+CALLS_IN_3 = {s: frozenset(c for c, states in ALLOWED_STATES_3.items() if s in states)
+              for s in State}
+#: FMI 3.0's names of the states (step complete is its step mode).
+STATE_LABELS_3 = {_I: "instantiated", _M: "initialization mode", _S: "step mode",
+                  _T: "terminated", _E: "error"}
+
+#: Python method of pythonfmu3's slave interface -> the FMI 3.0 call it serves.
+FMI3_METHODS = {
+    "enter_initialization_mode": "fmi3EnterInitializationMode",
+    "exit_initialization_mode": "fmi3ExitInitializationMode",
+    "do_step": "fmi3DoStep",
+    "terminate": "fmi3Terminate",
+    "reset": "fmi3Reset",
+    **{f"{verb}_{t.lower()}": f"fmi3{verb.title()}{t}" for verb in ("get", "set")
+       for t in ("Float64", "Int32", "Int64", "UInt64", "Boolean", "String")},
+    "_get_fmu_state": "fmi3GetFMUState",
+    "_set_fmu_state": "fmi3SetFMUState",
 }
 
 

@@ -56,19 +56,16 @@ one re-exports what a slave needs.
 from __future__ import annotations
 
 import _thread
-import copy
 import math
 import sys
 import weakref
-from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import ClassVar
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
-from .layout import Layout
 from .lifecycle import (
     ALLOWED_STATES,
     CALLS_IN,
@@ -78,6 +75,7 @@ from .lifecycle import (
     fmi_call,
     placeholders,
 )
+from .machine import TableMachine
 from .table import (
     ParameterProblem,
     Validator,
@@ -104,7 +102,6 @@ __all__ = [
     "strictly_below",
 ]
 
-_I, _M, _S, _T, _E = State
 _PINNED: list[dict] = []
 #: The slave each thread made last, for the FMU's binary to take (``status_shim.c``,
 #: ``attach``): thread id -> weak reference. Shared by every FMU in the process
@@ -127,11 +124,7 @@ def pin_module_globals(namespace: dict) -> None:
 _PYTHONFMU_CLASS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
 
 
-#: Key of the class that made a state (a state restores only into its own FMU).
-_STATE_CLASS = "__fmu_class__"
-
-
-class TableSlave(Fmi2Slave):
+class TableSlave(TableMachine, Fmi2Slave):
     """Base class of the flexlink slaves: the table, the state machine, the guard.
 
     Subclasses set ``VARIABLES`` and ``description``, and implement the hooks
@@ -140,37 +133,10 @@ class TableSlave(Fmi2Slave):
     :meth:`check_parameters`. Inputs, outputs and parameters are plain attributes
     named after the variables; an output may also be a property (computed only
     when read). Per-run attributes are made by the hooks, never in ``__init__``
-    (``fmi2Reset`` drops them all).
+    (``fmi2Reset`` drops them all). What does not depend on the standard is
+    :class:`~flexlink.fmus.machine.TableMachine`'s.
     """
 
-    VARIABLES: ClassVar[tuple[Variable, ...]] = ()
-    author = "flexlink"
-    license = "MIT"
-    #: <CoSimulation> capability flags written to the model description. Each is a
-    #: claim that ``flexlink fmus check`` tests (tests/test_compliance.py).
-    CO_SIMULATION_FLAGS: ClassVar[dict[str, bool | int]] = {
-        # the FMU runs Python code: the host needs a CPython with numpy and scipy.
-        "needsExecutionTool": True,
-        # every core takes the step size of each doStep (the plant's ETDRK4
-        # caches its matrices per step, the observer its gain per step, the
-        # controllers' boundary layer is advanced exactly over any step).
-        "canHandleVariableCommunicationStepSize": True,
-        "canInterpolateInputs": False,  # inputs are held over the step
-        "maxOutputDerivativeOrder": 0,
-        "canRunAsynchronuously": False,
-        # vendored packages unique per FMU and source hash; no globals.
-        "canBeInstantiatedOnlyOncePerProcess": False,
-        "canNotUseMemoryManagementFunctions": True,
-        # _get_fmu_state deep-copies all internal state (cores, numpy arrays,
-        # integrator state); rollback is tested.
-        "canGetAndSetFMUstate": True,
-        # the state holds Python objects: no byte serialisation.
-        "canSerializeFMUstate": False,
-        "providesDirectionalDerivative": False,
-    }
-    #: <DefaultExperiment> of the model description (the paper's runs).
-    DEFAULT_EXPERIMENT: ClassVar[dict[str, float]] = {
-        "startTime": 0.0, "stopTime": 5.0, "stepSize": 1e-3}
     #: Log categories (pythonfmu's ``log`` files each message under one of them).
     log_categories: ClassVar[dict[str, str]] = {
         "logStatusWarning": "Log messages with fmi2Warning status.",
@@ -178,23 +144,16 @@ class TableSlave(Fmi2Slave):
         "logStatusFatal": "Log messages with fmi2Fatal status.",
         "logAll": "Log all messages.",
     }
-    #: The numeric core (made by build_core).
-    core: Any = None
-    _layout: ClassVar[Layout]
+    _ALLOWED = ALLOWED_STATES
+    _CALLS_IN = CALLS_IN
+    _FMI_METHODS = FMI_METHODS
+    _ERROR_STATUS = Fmi2Status.error
+    _STATE_LABELS = {s: s.value for s in State}
+    _SET_STATE_CALL = "fmi2SetFMUstate"
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
-        overridden = sorted(m for m in (*FMI_METHODS, "__init__") if m in cls.__dict__)
-        if overridden:
-            raise TypeError(f"{cls.__name__} overrides {overridden}: a slave implements the "
-                            "hooks (build_core, refresh_outputs, on_inputs_changed, step) and "
-                            "makes its per-run attributes there (fmi2Reset drops them)")
-        if cls.VARIABLES:
-            cls._layout = Layout(cls, cls.VARIABLES)
-            problems = cls.parameter_problems()
-            if problems:
-                raise TypeError(f"{cls.__name__}: the start values are not valid parameters: "
-                                + "; ".join(map(str, problems)))
+        cls._table_subclass()
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
@@ -215,183 +174,15 @@ class TableSlave(Fmi2Slave):
         self._restart()
         _NEW_SLAVES[_thread.get_ident()] = weakref.ref(self)
 
-    # ----------------------------------------------------------- the hooks
-    def build_core(self) -> None:
-        """Build the numeric core from the parameters (raise :class:`FmuError`)."""
-        raise NotImplementedError
-
-    def refresh_outputs(self) -> None:
-        """Write the outputs at the current communication point from the core."""
-        raise NotImplementedError
-
-    def on_inputs_changed(self, names: Sequence[str]) -> None:
-        """Check the inputs ``names`` just set, after initialization (raise FmuError)."""
-
-    def step(self, current_time: float, step_size: float) -> None:
-        """Advance the core over one communication step with the inputs held."""
-        raise NotImplementedError
-
-    @staticmethod
-    def check_parameters(values: Mapping[str, Any]) -> list[ParameterProblem]:
-        """The validator: problems of ``values`` that min/max cannot say."""
-        return []
-
-    @classmethod
-    def parameter_problems(cls, values: Mapping[str, Any] | None = None
-                           ) -> list[ParameterProblem]:
-        """:func:`parameter_problems` of this FMU's table and validator (no instance)."""
-        return parameter_problems(cls.VARIABLES, values, cls.check_parameters)
-
-    # ------------------------------------------------------------- status
-    @property
-    def state(self) -> State:
-        """Where the instance is in the FMI 2.0 state machine."""
-        return self._state
-
-    @property
-    def failed(self) -> bool:
-        """Whether a call answered ``fmi2Error`` (until reset or a state is restored)."""
-        return self._state is State.ERROR
-
-    def _enter(self, state: State) -> None:
-        self._state = state
-        self._calls = CALLS_IN[state]
-        self._settable = self._layout.settable[state]
-
-    def _fail(self, call: str, exc: BaseException) -> None:
-        # A bad value says what it is; anything else (a bug) also says what it was.
-        text = str(exc) if isinstance(exc, (ValueError, ArithmeticError)) else (
-            f"{type(exc).__name__} in {call}: {exc}")
-        self.log(f"{self.instance_name} at t = {self.time:.9g} s: {text}", Fmi2Status.error)
-        self._enter(State.ERROR)
-
-    def _refuse(self, call: str) -> None:
-        allowed = ", ".join(s.value for s in State if s in ALLOWED_STATES[call])
-        hint = (": the instance failed earlier (restore an FMU state, reset or free it)"
-                if self._state is State.ERROR else f" (only in: {allowed})")
-        self.log(f"{self.instance_name} at t = {self.time:.9g} s: {call} is not allowed in "
-                 f"state '{self._state.value}'{hint}", Fmi2Status.error)
-        self._enter(State.ERROR)
-
-    def _restart(self) -> None:
-        """The instance as ``fmi2Instantiate`` made it: start values, no core, no run state."""
-        for name in [k for k in self.__dict__ if k not in self._identity]:
-            delattr(self, name)
-        for name, start in self._layout.starts:
-            setattr(self, name, start)
-        self.time = 0.0
-        self._stale = True  # outputs not computed for the current values
-        self._enter(State.INSTANTIATED)
-
-    # ------------------------------------------------------------ outputs
-    def _outputs_needed(self) -> None:
-        if self._state is _S:
-            self.refresh_outputs()
-        elif self._state is _M:
-            # The parameters may still change: outputs from a core built for the
-            # current values; while they are invalid the outputs keep their last
-            # values (fmi2ExitInitializationMode then reports every problem).
-            if self.parameter_problems(self._parameter_values()):
-                return
-            try:
-                self.build_core()
-                self.refresh_outputs()
-            except (ValueError, ArithmeticError):
-                return
-        else:
-            return  # terminated or failed: the last values, computed nothing
-        self._stale = False
-
-    def _parameter_values(self) -> dict[str, Any]:
-        return {name: getattr(self, name) for name in self._layout.parameters}
-
     # ------------------------------------------------------ life cycle
-    @fmi_call("fmi2SetupExperiment")
-    def setup_experiment(self, start_time: float, stop_time, tolerance) -> bool:
-        self.time = float(start_time)
-        return True
-
-    @fmi_call("fmi2EnterInitializationMode")
-    def enter_initialization_mode(self) -> bool:
-        self._enter(State.INITIALIZATION_MODE)
-        return True
-
-    @fmi_call("fmi2ExitInitializationMode")
-    def exit_initialization_mode(self) -> bool:
-        problems = self.parameter_problems(self._parameter_values())
-        if problems:
-            raise FmuError(f"{len(problems)} invalid parameter(s): "
-                           + "; ".join(map(str, problems)))
-        self.build_core()
-        self.refresh_outputs()
-        self._stale = False
-        self._enter(State.STEP_COMPLETE)
-        return True
-
-    @fmi_call("fmi2DoStep")
-    def do_step(self, current_time: float, step_size: float) -> bool:
-        if not (math.isfinite(step_size) and step_size > 0.0):
-            raise FmuError(f"communication step size = {step_size!r}: must be finite and > 0")
-        if not all(map(math.isfinite, self._layout.read_real_inputs(self))):
-            for name in self._layout.real_inputs:
-                value = getattr(self, name)
-                if not math.isfinite(value):
-                    raise FmuError(f"input {name} = {value!r}: must be finite")
-        if self._stale:  # the outputs at t_k first: step may use them
-            self.refresh_outputs()
-        self.step(current_time, step_size)
-        self.time = current_time + step_size
-        self._stale = True
-        return True
-
-    @fmi_call("fmi2Terminate")
-    def terminate(self) -> bool:
-        if self._stale:  # the final values stay readable
-            self.refresh_outputs()
-            self._stale = False
-        self._enter(State.TERMINATED)
-        return True
-
-    @fmi_call("fmi2Reset")
-    def reset(self) -> bool:
-        """Back to the state after instantiation, start values restored.
-
-        (Through FMI, pythonfmu's runtime answers ``fmi2Reset`` with a new slave
-        object; this is the same for a caller that drives the slave directly.)
-        """
-        self._restart()
-        return True
-
-    # ----------------------------------------------- the binary's fast path
-    # The FMU's binary calls these instead of pythonfmu's runtime once it has the
-    # instance (``status_shim.c``): the same guarded methods, fewer crossings.
-    @property
-    def _fast_inputs(self) -> list[int]:
-        """Value references whose ``fmi2SetReal`` the binary may hold until the next call."""
-        return self._layout.real_input_vrs
-
-    def _fast_get(self, vrs: list[int] | None, values: list[float] | None,
-                  out_vrs: list[int] | None) -> list[float] | None:
-        """``fmi2SetReal(vrs, values)`` held by the binary, then ``fmi2GetReal(out_vrs)``."""
-        if vrs is not None:
-            self.set_real(vrs, values)
-        return None if out_vrs is None else self.get_real(out_vrs)
-
-    def _fast_step(self, vrs: list[int] | None, values: list[float] | None,
-                   current_time: float, step_size: float) -> bool:
-        """``fmi2SetReal(vrs, values)`` held by the binary, then ``fmi2DoStep``."""
-        if vrs is not None:
-            self.set_real(vrs, values)
-        return self.do_step(current_time, step_size)
-
-    # -------------------------------------------------------- variables
-    def _not_settable(self, type_name: str, vr: int, name: str | None, value: Any) -> None:
-        if name is None:
-            raise FmuError(self._layout.wrong_type(type_name, vr, repr(value)))
-        if name in self._layout.parameters:
-            raise FmuError(f"parameter {name} is fixed after initialization "
-                           f"(tried to set {value!r})")
-        raise FmuError(f"{name} is an output: it cannot be set (tried {value!r})")
+    setup_experiment = fmi_call("fmi2SetupExperiment")(TableMachine._setup_body)
+    enter_initialization_mode = fmi_call("fmi2EnterInitializationMode")(
+        TableMachine._enter_initialization_body)
+    exit_initialization_mode = fmi_call("fmi2ExitInitializationMode")(
+        TableMachine._exit_initialization_body)
+    do_step = fmi_call("fmi2DoStep")(TableMachine._do_step_body)
+    terminate = fmi_call("fmi2Terminate")(TableMachine._terminate_body)
+    reset = fmi_call("fmi2Reset")(TableMachine._reset_body)
 
     # The entry points of the four types, made by getter_of and setter_of.
     get_real = fmi_call("fmi2GetReal", placeholders(math.nan))(getter_of("Real", float))
@@ -402,41 +193,12 @@ class TableSlave(Fmi2Slave):
     set_integer = fmi_call("fmi2SetInteger")(setter_of("Integer", int))
     set_boolean = fmi_call("fmi2SetBoolean")(setter_of("Boolean", bool))
     set_string = fmi_call("fmi2SetString")(setter_of("String", str))
+    # what the binary's fast path calls (TableMachine._fast_get, _fast_step)
+    _get_reals, _set_reals, _step_entry = get_real, set_real, do_step
 
     # ------------------------------------------------------------ FMU state
-    def _run_state(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k not in self._identity}
-
-    @fmi_call("fmi2GetFMUstate", lambda args: {})
-    def _get_fmu_state(self) -> dict:
-        """``fmi2GetFMUstate``: a deep copy of everything the instance holds.
-
-        That is every variable, the time, the life-cycle state, and the numeric
-        core with its numpy arrays, integrator state and caches (the plant's
-        state vector and stepper, the controllers' Phi, w and last evaluation,
-        the observer's estimate and prediction). pythonfmu keeps the returned
-        object as the ``fmi2FMUstate`` until ``fmi2FreeFMUstate``. Costs only
-        here: ``doStep`` is untouched.
-        """
-        state = copy.deepcopy(self._run_state())
-        state[_STATE_CLASS] = type(self)
-        return state
-
-    @fmi_call("fmi2SetFMUstate")
-    def _set_fmu_state(self, state: dict) -> None:
-        """``fmi2SetFMUstate``: restore a state from :meth:`_get_fmu_state`.
-
-        The state is copied again, so it can be restored any number of times, and
-        attributes made after it was taken are dropped (the instance is exactly
-        as it was, including its life-cycle state: FMI lets a master restart from
-        a state after an ``fmi2Error``).
-        """
-        if not isinstance(state, dict) or state.get(_STATE_CLASS) is not type(self):
-            raise FmuError("fmi2SetFMUstate: not a state of this FMU")
-        restored = copy.deepcopy({k: v for k, v in state.items() if k != _STATE_CLASS})
-        for name in [k for k in self._run_state() if k not in restored]:
-            delattr(self, name)
-        self.__dict__.update(restored)
+    _get_fmu_state = fmi_call("fmi2GetFMUstate", lambda args: {})(TableMachine._get_state_body)
+    _set_fmu_state = fmi_call("fmi2SetFMUstate")(TableMachine._set_state_body)
 
     # ------------------------------------------------------------- build time
     def to_xml(self, model_options: dict | None = None) -> Element:
@@ -449,3 +211,15 @@ class TableSlave(Fmi2Slave):
         root = Element("fmiModelDescription", {"fmiVersion": "2.0", "modelName": self.modelName})
         SubElement(root, "CoSimulation", {"modelIdentifier": self.modelName})
         return root
+
+
+def _name_entry_points(cls: type, methods: dict[str, str]) -> None:
+    """Give the entry points made from :class:`TableMachine`'s bodies their own names."""
+    for name in methods:
+        entry = cls.__dict__.get(name)
+        if entry is not None and getattr(entry, "fmi_call", None):
+            entry.__name__ = name
+            entry.__qualname__ = f"{cls.__name__}.{name}"
+
+
+_name_entry_points(TableSlave, FMI_METHODS)

@@ -173,8 +173,9 @@ def load_kernel(resources: str | Path | None = None) -> PlantKernel | None:
     ----------
     resources : str or Path, optional
         The FMU's ``resources`` folder (pythonfmu's ``Fmi2Slave.resources``); the
-        library is ``../binaries/linux64/`` + :data:`LIBRARY_NAME`. Without it
-        (a slave or core used outside an FMU), the library is compiled from
+        library is ``../binaries/linux64/`` (FMI 3.0: ``x86_64-linux``) +
+        :data:`LIBRARY_NAME`. Without it (a slave or core used outside an FMU), the
+        library is compiled from
         :data:`KERNEL_SOURCE` into the flexlink cache once.
 
     Returns
@@ -194,9 +195,12 @@ def _load(resources: str | Path | None) -> PlantKernel | None:
         return None
     try:
         if resources is not None:
-            path = Path(resources).parent / "binaries" / "linux64" / LIBRARY_NAME
-            if not path.exists():
+            # FMI 2.0's platform folder, or FMI 3.0's
+            found = [p for p in (Path(resources).parent / "binaries" / f / LIBRARY_NAME
+                                 for f in ("linux64", "x86_64-linux")) if p.exists()]
+            if not found:
                 return None
+            path = found[0]
         elif KERNEL_SOURCE.exists():
             # The source tree only. Imported by name: a relative import statement
             # would make the FMU build vendor the builder into the plant FMU.
