@@ -27,7 +27,7 @@ __all__ = ["scenario_options", "options_from", "fail", "SCENARIO_PARAMETERS"]
 
 #: The keyword arguments :func:`scenario_options` gives the command.
 SCENARIO_PARAMETERS = ("controller", "states", "plant_modes", "sensor", "step", "stop",
-                       "theta_d", "master", "params", "config", "design")
+                       "theta_d", "master", "params", "config", "design", "fmi")
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -87,6 +87,9 @@ def scenario_options(command: Callable) -> Callable:
                      help="Set a parameter of an instance (repeatable)."),
         click.option("--config", "config", type=click.Path(path_type=Path), default=None,
                      help="A system described in TOML (instead of a preset)."),
+        click.option("--fmi", type=click.Choice(["2", "3"]), default="2", show_default=True,
+                     help="FMI standard of flexlink's FMUs: 2 (FMI 2.0) or 3 (FMI 3.0 "
+                          "co-simulation; the same tables and cores, the same results)."),
     ]
     for decorate in reversed(decorators):
         command = decorate(command)
@@ -94,9 +97,10 @@ def scenario_options(command: Callable) -> Callable:
 
 
 def options_from(controller, states, plant_modes, step, stop, theta_d, master, params,
-                 config, sensor=None, design=None, **_ignored) -> ScenarioOptions:
+                 config, sensor=None, design=None, fmi="2", **_ignored) -> ScenarioOptions:
     """The parsed click values as :class:`ScenarioOptions`."""
     return ScenarioOptions(controller=controller, states=states,
                            plant_modes=int(plant_modes) if plant_modes else None,
                            sensor=sensor, step=step, stop=stop, theta_d=theta_d,
-                           master=master, params=tuple(params), config=config, design=design)
+                           master=master, params=tuple(params), config=config, design=design,
+                           fmi=int(fmi))

@@ -18,7 +18,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["Variable", "ParameterProblem", "Validator", "parameter_problems", "strictly_above",
-           "strictly_below", "number_text"]
+           "strictly_below", "number_text", "table_type"]
+
+#: FMI 3.0's variable types -> the table's (FMI 2.0's) type that holds their values.
+_FMI3_TYPES = {"Float64": "Real", "Float32": "Real",
+               **{f"{s}Int{n}": "Integer" for s in ("", "U") for n in (8, 16, 32, 64)},
+               "Enumeration": "Integer"}
+
+
+def table_type(fmi_type: str) -> str:
+    """The table type (``Real``, ``Integer``, ``Boolean``, ``String``) of an FMI 2.0 or
+    3.0 variable type: ``Float64`` is a ``Real``, ``Int32`` an ``Integer``."""
+    return _FMI3_TYPES.get(fmi_type, fmi_type)
 
 
 @dataclass(frozen=True)
@@ -201,19 +212,20 @@ def parameter_problems(
     soft: dict[str, ParameterProblem] = {}
     for var in params:
         raw = given.get(var.name, var.start)
+        kind = table_type(var.type)
         try:
-            value = _typed(var.type, raw)
+            value = _typed(kind, raw)
         except (TypeError, ValueError, OverflowError):
             typed[var.name] = raw
-            hard[var.name] = ParameterProblem(var.name, raw, f"must be {_A_TYPE[var.type]}")
+            hard[var.name] = ParameterProblem(var.name, raw, f"must be {_A_TYPE[kind]}")
             continue
         typed[var.name] = value
-        if var.type not in ("Real", "Integer"):
+        if kind not in ("Real", "Integer"):
             continue
-        lo = None if var.min is None else _typed(var.type, var.min)
-        hi = None if var.max is None else _typed(var.type, var.max)
+        lo = None if var.min is None else _typed(kind, var.min)
+        hi = None if var.max is None else _typed(kind, var.max)
         bounds = "" if lo is None and hi is None else "; " + _range_text(lo, hi)
-        if var.type == "Real" and not math.isfinite(value):
+        if kind == "Real" and not math.isfinite(value):
             hard[var.name] = ParameterProblem(var.name, value, "not finite" + bounds)
         elif (lo is not None and value < lo) or (hi is not None and value > hi):
             soft[var.name] = ParameterProblem(var.name, value, _range_text(lo, hi))

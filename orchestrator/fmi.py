@@ -16,7 +16,7 @@ releasing it costs about 0.9 us a call for nothing.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from ctypes import PyDLL, byref, c_double, c_int, c_size_t, c_void_p
+from ctypes import PyDLL, byref, c_bool, c_double, c_int, c_size_t, c_void_p
 from typing import Any
 
 import numpy as np
@@ -37,22 +37,37 @@ from fmpy.logging import addLoggerProxy
 from .archive import FmuArchive
 from .errors import FmuCallError
 
-__all__ = ["FmuInstance", "logging_callbacks", "STATUS_NAMES", "status_name", "WARNING", "FATAL"]
+__all__ = ["FmuInstance", "FmuInstance3", "open_instance", "fmi_major", "logging_callbacks",
+           "STATUS_NAMES", "STATUS_NAMES_3", "status_name", "WARNING", "FATAL"]
 
 #: ``fmi2Status`` codes by value, as FMI 2.0 names them.
 STATUS_NAMES = ("fmi2OK", "fmi2Warning", "fmi2Discard", "fmi2Error", "fmi2Fatal", "fmi2Pending")
+#: ``fmi3Status`` codes by value (the same codes; FMI 3.0 has no pending status).
+STATUS_NAMES_3 = ("fmi3OK", "fmi3Warning", "fmi3Discard", "fmi3Error", "fmi3Fatal")
 #: The worst status a call may return and still count as done.
 WARNING = 1
 #: The status after which no call to any instance of the FMU is allowed.
 FATAL = 4
 
 
-def status_name(status: int, short: bool = True) -> str:
-    """``error`` for 3 (``fmi2Error`` with ``short=False``), and so on; the number
-    itself for a value FMI does not define."""
-    if not 0 <= status < len(STATUS_NAMES):
+def status_name(status: int, short: bool = True, names: tuple[str, ...] = STATUS_NAMES) -> str:
+    """``error`` for 3 (``fmi2Error`` with ``short=False``, ``fmi3Error`` with
+    ``names=STATUS_NAMES_3``), and so on; the number itself for a value FMI does not
+    define."""
+    if not 0 <= status < len(names):
         return f"status {status}"
-    return STATUS_NAMES[status][4:].lower() if short else STATUS_NAMES[status]
+    return names[status][4:].lower() if short else names[status]
+
+
+def fmi_major(archive: FmuArchive) -> int:
+    """The FMI standard of an FMU: 2 or 3 (what its model description says)."""
+    version = str(archive.description.fmiVersion)
+    return 3 if version.startswith("3") else 2
+
+
+def open_instance(name: str, archive: FmuArchive) -> FmuInstance:
+    """Instantiate ``archive`` as ``name`` through the class of its FMI standard."""
+    return (FmuInstance3 if fmi_major(archive) == 3 else FmuInstance)(name, archive)
 
 
 # fmpy's logger proxy (which formats the variadic message) keeps ONE Python
@@ -136,8 +151,12 @@ class FmuInstance:
                 return text
         return self.messages[-1][1] if self.messages else ""
 
+    #: the status names of the instance's standard
+    status_names: tuple[str, ...] = STATUS_NAMES
+
     def check(self, what: str, status: int) -> None:
-        """Raise :class:`FmuCallError` unless ``status`` is ``fmi2OK`` or ``fmi2Warning``."""
+        """Raise :class:`FmuCallError` unless ``status`` is OK or a warning: the one place
+        where a status of either standard becomes an error."""
         if status > WARNING:
             raise FmuCallError(self.name, self.time, what, status_name(status),
                                self.last_message())
@@ -276,4 +295,164 @@ class FmuInstance:
         status = self._do_step(self._component, current, size, no_set)
         if status:
             self.check("fmi2DoStep", status)
+        self.time = t + h
+
+
+class FmuInstance3(FmuInstance):
+    """An instantiated FMI 3.0 co-simulation FMU: :class:`FmuInstance` in FMI 3.0's calls.
+
+    The same life cycle and hot path, through fmpy's ``FMU3Slave`` and the library's
+    ``fmi3GetFloat64``, ``fmi3SetFloat64`` and ``fmi3DoStep``; its statuses go through
+    the same :meth:`~FmuInstance.check`. FMI 3.0 has no ``fmi2SetupExperiment``: the
+    start and stop times go with ``fmi3EnterInitializationMode``. The log callback
+    has no variadic arguments, so each instance has its own.
+    """
+
+    status_names = STATUS_NAMES_3
+
+    def __init__(self, name: str, archive: FmuArchive) -> None:
+        from fmpy.fmi3 import FMU3Slave, fmi3Float64, fmi3ValueReference
+
+        md = archive.description
+        self.name = name
+        self.md = md
+        self.variables = {v.name: v for v in md.modelVariables}
+        self.time = 0.0
+        self._stop: float | None = None
+        self.messages: list[tuple[int, str]] = []
+        self._live = False
+        self._terminated = False
+        self.slave = None
+        self._value_types = (fmi3ValueReference, fmi3Float64)
+        self.slave = self.call("fmi3InstantiateCoSimulation (loading the binary)",
+                               lambda: FMU3Slave(
+                                   guid=md.guid, unzipDirectory=str(archive.unzipdir),
+                                   modelIdentifier=md.coSimulation.modelIdentifier,
+                                   instanceName=name))
+        sink = self.messages
+
+        def log_message(_env, status, _category, message) -> None:
+            sink.append((status, message.decode("utf-8", "replace") if message else ""))
+
+        self.call("fmi3InstantiateCoSimulation",
+                  lambda: self.slave.instantiate(logMessage=log_message))
+        self._live = True
+        dll = PyDLL(self.slave.dll._name, handle=self.slave.dll._handle)
+        self._get_real = dll.fmi3GetFloat64
+        self._set_real = dll.fmi3SetFloat64
+        self._do_step = dll.fmi3DoStep
+        for function in (self._get_real, self._set_real, self._do_step):
+            function.restype = c_int
+        self._component = c_void_p(self.slave.component)
+        # currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint
+        # and the four results the master does not act on (no event mode, no early return)
+        self._step_args = (c_double(), c_double(), c_bool(True))
+        self._step_results = (c_bool(), c_bool(), c_bool(), c_double())
+        self._step_refs = tuple(byref(r) for r in self._step_results)
+
+    # ------------------------------------------------------- life cycle
+    def setup(self, start: float, stop: float) -> None:
+        """Note the experiment's times (FMI 3.0 passes them on entering initialization)."""
+        self.time = start
+        self._stop = stop
+
+    def enter_initialization_mode(self) -> None:
+        self.call("fmi3EnterInitializationMode", lambda: self.slave.enterInitializationMode(
+            startTime=self.time, stopTime=self._stop))
+
+    def exit_initialization_mode(self) -> None:
+        self.call("fmi3ExitInitializationMode", self.slave.exitInitializationMode)
+
+    def reset(self) -> None:
+        """``fmi3Reset``: back to the state after instantiation (the log starts afresh)."""
+        self.time = 0.0
+        self.call("fmi3Reset", self.slave.reset)
+        self._terminated = False
+        self.messages.clear()
+
+    def terminate(self) -> None:
+        """``fmi3Terminate``: the run is over; the instance may be reset or freed."""
+        self.call("fmi3Terminate", self.slave.terminate)
+        self._terminated = True
+
+    def set_start_values(self, values: dict[str, Any]) -> None:
+        """Set parameters by name, with the setter of each declared type."""
+        setters = {"Float64": self.slave.setFloat64, "Int32": self.slave.setInt32,
+                   "Boolean": self.slave.setBoolean, "String": self.slave.setString}
+        casts = {"Float64": float, "Int32": int, "Boolean": bool, "String": str}
+        for name, value in values.items():
+            var = self.variables[name]
+            if var.type not in setters:
+                raise FmuCallError(self.name, self.time, f"fmi3Set{var.type}({name})",
+                                   "failure", f"{name} is a {var.type}: flexlink sets only "
+                                   f"{', '.join(setters)} parameters")
+            setter, vr, typed = setters[var.type], [var.valueReference], casts[var.type](value)
+            self.call(f"fmi3Set{var.type}({name})", lambda s=setter, r=vr, v=typed: s(r, [v]))
+
+    def free(self) -> int:
+        """Terminate and free; never raises (see :meth:`FmuInstance.free`)."""
+        if not self._live:
+            return 0
+        self._live = False
+        if self._terminated:
+            status = 0
+        else:
+            try:
+                status = self.attempt("fmi3Terminate", self.slave.terminate)[0]
+            except FmuCallError:
+                status = STATUS_NAMES_3.index("fmi3Error")
+        if status == FATAL:
+            return status
+        try:
+            self.slave.freeInstance()
+        except Exception:  # noqa: BLE001
+            pass
+        return status
+
+    # -------------------------------------------------------- hot path
+    def reader(self, names: Sequence[str]) -> tuple[Callable[[], None], np.ndarray]:
+        """A function that reads the Float64 outputs ``names``, and the array it fills."""
+        vr_type, float_type = self._value_types
+        n = len(names)
+        vrs = (vr_type * n)(*[self.variables[v].valueReference for v in names])
+        buffer = (float_type * n)()
+        view = np.frombuffer(buffer, dtype=np.float64)
+        get, component, check, count = self._get_real, self._component, self.check, c_size_t(n)
+
+        def read() -> None:
+            status = get(component, vrs, count, buffer, count)
+            if status:
+                check("fmi3GetFloat64", status)
+
+        return read, view
+
+    def writer(self, names: Sequence[str]) -> tuple[Callable[[], None], np.ndarray]:
+        """A function that sets the Float64 inputs ``names``, and the array it sends."""
+        vr_type, float_type = self._value_types
+        n = len(names)
+        vrs = (vr_type * n)(*[self.variables[v].valueReference for v in names])
+        buffer = (float_type * n)()
+        view = np.frombuffer(buffer, dtype=np.float64)
+        set_real, component, check = self._set_real, self._component, self.check
+        count = c_size_t(n)
+        what = f"fmi3SetFloat64({', '.join(names)})"
+
+        def write() -> None:
+            status = set_real(component, vrs, count, buffer, count)
+            if status:
+                check(what, status)
+
+        return write, view
+
+    def step(self, t: float, h: float) -> None:
+        """``fmi3DoStep(t, h)``."""
+        self.time = t
+        current, size, no_set = self._step_args
+        current.value = t
+        size.value = h
+        event, terminate, early, last = self._step_refs
+        status = self._do_step(self._component, current, size, no_set, event, terminate,
+                               early, last)
+        if status:
+            self.check("fmi3DoStep", status)
         self.time = t + h

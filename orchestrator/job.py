@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..fmus.table import table_type
 from .errors import ConfigError
 from .master import CoSimulation, RunResult
 from .metrics import Summary
@@ -95,7 +96,7 @@ def start_value(spec: SystemSpec, sim: CoSimulation, instance: str, name: str):
         return inst.parameters[name]
     for var in sim.descriptions[inst.fmu].modelVariables:
         if var.name == name:
-            kind = {"Real": float, "Integer": int, "String": str}.get(var.type)
+            kind = {"Real": float, "Integer": int, "String": str}.get(table_type(var.type))
             if var.type == "Boolean":
                 return str(var.start).lower() in ("true", "1")
             return kind(var.start) if kind and var.start is not None else var.start

@@ -36,9 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fmus.table import table_type
 from .archive import FmuArchive, open_fmu
 from .errors import FmuCallError
-from .fmi import FmuInstance
+from .fmi import open_instance
 from .observers import Observer, Recorder
 from .pool import InstancePool
 from .schedules import FailedPort, GaussSeidel, Port, Schedule
@@ -165,7 +166,8 @@ class CoSimulation:
             else:
                 md = self.descriptions[spec.instances[name].fmu]
                 self.outputs[name] = [v.name for v in md.modelVariables
-                                      if v.causality == "output" and v.type == "Real"]
+                                      if v.causality == "output"
+                                      and table_type(v.type) == "Real"]
         self.columns = [f"{n}.{v}" for n in self.order if n not in self.sources
                         for v in self.outputs[n]]
         fed = {c.source_instance for c in spec.connections}
@@ -335,7 +337,7 @@ class CoSimulation:
             return source
         spec = self.spec.instances[name]
         archive = self.archives[spec.fmu]
-        instance = (FmuInstance(name, archive) if pool is None
+        instance = (open_instance(name, archive) if pool is None
                     else pool.acquire(name, archive))
         try:
             instance.setup(0.0, self.spec.stop)

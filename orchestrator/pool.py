@@ -20,7 +20,7 @@ import threading
 
 from .archive import FmuArchive
 from .errors import FmuCallError
-from .fmi import FmuInstance
+from .fmi import FmuInstance, open_instance
 
 __all__ = ["InstancePool", "thread_pool"]
 
@@ -63,7 +63,7 @@ class InstancePool:
             else:
                 self.reused += 1
                 return kept
-        instance = FmuInstance(name, archive)
+        instance = open_instance(name, archive)
         self.instantiated += 1
         return instance
 

@@ -82,6 +82,9 @@ class ScenarioOptions:
     design : str or None
         ``--design``: the named design (:data:`flexlink.designs.DESIGNS`); ``None``:
         the ``--config`` file's ``design``, else :data:`flexlink.designs.DEFAULT_DESIGN`.
+    fmi : int
+        ``--fmi``: the FMI standard of flexlink's FMUs (2 or 3). FMUs a system names
+        by file are run in their own standard, whatever this is.
     """
 
     controller: str | None = None
@@ -106,6 +109,7 @@ class ScenarioOptions:
         flag = "--" + name.replace("_", "-")
         return flag if value is None else f"{flag} {value}"
     design: str | None = None
+    fmi: int = 2
 
     def with_values(self, **changes) -> ScenarioOptions:
         """A copy with some options replaced."""
@@ -165,7 +169,13 @@ class ScenarioOptions:
     def problems(self) -> list[str]:
         """Every problem the options have on their own (before any system is made)."""
         return self.experiment_problems() + self.set_point_problems() + \
-            self.design_problems() + self.structure_problems()
+            self.design_problems() + self.structure_problems() + self.fmi_problems()
+
+    def fmi_problems(self) -> list[str]:
+        """The FMI standard, if it is not one flexlink builds its FMUs for."""
+        if isinstance(self.fmi, int) and not isinstance(self.fmi, bool) and self.fmi in (2, 3):
+            return []
+        return [f"{self.option('fmi', self.fmi)}: allowed are 2 (FMI 2.0) and 3 (FMI 3.0)"]
 
     def overrides(self) -> list[tuple[str, str, Any]]:
         """``--param`` parsed, then :attr:`extra` (call after :meth:`problems` is empty)."""
@@ -335,7 +345,7 @@ def simulation_for(options: ScenarioOptions, warn: Callable[[str], None] | None 
     # is not also warned about as a plant outside the design's envelope.
     held: list[str] = []
     spec, found = build_system(options, warn=held.append)
-    sim = prepare_simulation(spec, options.master, found, paths)
+    sim = prepare_simulation(spec, options.master, found, paths, fmi=options.fmi)
     if warn is not None:
         for message in held:
             warn(message)
@@ -350,8 +360,10 @@ def parameter_validators(keys) -> dict:
             for key in keys if key in FMU_SPECS}
 
 
-def fmu_paths(keys: Sequence[str], cache: dict[str, Path] | None = None) -> dict[str, Path]:
-    """The flexlink FMUs ``keys``, built from the current sources (or found in the cache).
+def fmu_paths(keys: Sequence[str], cache: dict[str, Path] | None = None,
+              fmi: int = 2) -> dict[str, Path]:
+    """The flexlink FMUs ``keys`` for FMI ``fmi``, built from the current sources (or found
+    in the cache; ``cache`` holds the FMI 3.0 ones under ``<key>-fmi3``).
 
     Raises
     ------
@@ -361,21 +373,22 @@ def fmu_paths(keys: Sequence[str], cache: dict[str, Path] | None = None) -> dict
     from ..fmus.build import cached_fmu
 
     cache = {} if cache is None else cache
+    entry = {key: key if fmi == 2 else f"{key}-fmi{fmi}" for key in keys}
     try:
         for key in keys:
-            if key not in cache:
-                cache[key] = cached_fmu(key)
+            if entry[key] not in cache:
+                cache[entry[key]] = cached_fmu(key, fmi=fmi)
     except RuntimeError as exc:  # no C compiler, a failed build
         raise UnusableEnvironmentError(str(exc)) from None
     except OSError as exc:
         raise UnusableEnvironmentError(
             f"the FMU cache ({exc.filename or ''}) cannot be used: {exc.strerror or exc}; "
             "set FLEXLINK_CACHE to a writable folder") from None
-    return {key: cache[key] for key in keys}
+    return {key: cache[entry[key]] for key in keys}
 
 
 def prepare_simulation(spec: SystemSpec, master: str, found: Sequence[str] = (),
-                       paths: dict[str, Path] | None = None):
+                       paths: dict[str, Path] | None = None, fmi: int = 2):
     """The FMUs built (or found in the cache) and the system checked against them.
 
     Parameters
@@ -389,6 +402,8 @@ def prepare_simulation(spec: SystemSpec, master: str, found: Sequence[str] = (),
     paths : dict, optional
         A cache of built FMU paths by key, filled as FMUs are built (a sweep
         prepares many systems).
+    fmi : int
+        The FMI standard of flexlink's FMUs (2 or 3).
 
     Returns
     -------
@@ -407,7 +422,7 @@ def prepare_simulation(spec: SystemSpec, master: str, found: Sequence[str] = (),
     from .schedules import schedule_named
 
     keys = sorted({i.fmu for i in spec.instances.values() if i.fmu in FMU_SPECS})
-    built = fmu_paths(keys, paths)
+    built = fmu_paths(keys, paths, fmi)
     sim = None
     problems = list(found)
     try:

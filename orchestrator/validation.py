@@ -14,7 +14,7 @@ from typing import Any
 
 from fmpy.model_description import ModelDescription
 
-from ..fmus.table import parameter_problems
+from ..fmus.table import parameter_problems, table_type
 from .errors import AlgebraicLoopError, ConfigError, shown
 from .system import SystemSpec
 
@@ -32,7 +32,8 @@ _INT32 = (-(2**31), 2**31 - 1)
 ParameterValidator = Callable[[Mapping[str, Any]], Iterable[Any]]
 
 
-def _value_fits(kind: str, value: Any) -> bool:
+def _value_fits(fmi_type: str, value: Any) -> bool:
+    kind = table_type(fmi_type)
     if kind != "Boolean" and isinstance(value, bool):
         return False
     if kind == "Integer" and isinstance(value, int) and not _INT32[0] <= value <= _INT32[1]:
@@ -74,7 +75,8 @@ def check_system(spec: SystemSpec, descriptions: Mapping[str, ModelDescription],
                 problems.append(f"{name}.{pname}: not a parameter of {inst.fmu}; "
                                 f"parameters: {', '.join(allowed)}")
             elif not _value_fits(var.type, value):
-                what = "32-bit " if var.type == "Integer" and isinstance(value, int) else ""
+                what = ("32-bit " if table_type(var.type) == "Integer" and isinstance(value, int)
+                        else "")
                 problems.append(f"{name}.{pname} = {shown(value)}: {inst.fmu} declares it "
                                 f"{what}{var.type}, got {type(value).__name__}")
             else:
@@ -102,10 +104,11 @@ def check_system(spec: SystemSpec, descriptions: Mapping[str, ModelDescription],
         if dst is not None and dst.causality != "input":
             problems.append(f"connection {conn.source} -> {conn.target}: the target is "
                             f"{dst.causality!r}, must be an input")
-        if src is not None and dst is not None and src.type != dst.type:
+        # an FMI 2.0 Real and an FMI 3.0 Float64 hold the same values (a mixed system)
+        if src is not None and dst is not None and table_type(src.type) != table_type(dst.type):
             problems.append(f"connection {conn.source} -> {conn.target}: type mismatch "
                             f"({src.type} -> {dst.type})")
-        elif dst is not None and dst.type != "Real":
+        elif dst is not None and table_type(dst.type) != "Real":
             problems.append(f"connection {conn.source} -> {conn.target}: a {dst.type} "
                             "connection; the master exchanges Real variables only")
         if conn.target in driven:

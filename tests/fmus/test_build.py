@@ -63,8 +63,8 @@ def test_each_fmu_vendors_its_own_package_and_what_it_imports():
     assert "fmus/build.py" not in set().union(*files.values())
     # the encoder needs nothing of the model: the skeleton and its own modules
     assert {f for f in files["encoder"] if not f.endswith("__init__.py")} == {
-        "fmus/skeleton.py", "fmus/table.py", "fmus/lifecycle.py", "fmus/layout.py",
-        "fmus/typed_access.py", "fmus/encoder/slave.py", "fmus/encoder/core.py",
+        "fmus/skeleton.py", "fmus/machine.py", "fmus/table.py", "fmus/lifecycle.py",
+        "fmus/layout.py", "fmus/typed_access.py", "fmus/encoder/slave.py", "fmus/encoder/core.py",
         "fmus/encoder/noise.py"}
 
 
