@@ -161,7 +161,7 @@ def _scenario(*, controller: str | None, states: str | None, plant_modes: int | 
               sensor: str | None, master: str, step: float | None, stop: float | None,
               theta_d: float | None, params: Params | None, config: str | os.PathLike | None,
               system: Mapping[str, Any] | SystemSpec | None,
-              design: str | None = None) -> ScenarioOptions:
+              design: str | None = None, fmi: int = 2) -> ScenarioOptions:
     """The keyword arguments as :class:`ScenarioOptions` (spelled as Python), after
     checking what the command line's click choices check there.
 
@@ -206,7 +206,7 @@ def _scenario(*, controller: str | None, states: str | None, plant_modes: int | 
         controller=controller, states=states, plant_modes=plant_modes, sensor=sensor,
         step=numbers.get("step"), stop=numbers.get("stop"), theta_d=numbers.get("theta_d"),
         master=master, params=texts, config=Path(config) if config is not None else None,
-        system=system, design=design, spelling="python")
+        system=system, design=design, spelling="python", fmi=fmi)
 
 
 def _param_texts(params: Params | None, problems: list[str]) -> tuple[str, ...]:
@@ -250,7 +250,7 @@ def simulate(*, controller: str | None = None, states: str | None = None,
              stop: float | None = None, theta_d: float | None = None,
              params: Params | None = None, config: str | os.PathLike | None = None,
              system: Mapping[str, Any] | SystemSpec | None = None,
-             design: str | None = None,
+             design: str | None = None, fmi: int = 2,
              out: str | os.PathLike | None = None, rerun: str = "off",
              max_output: float = MAX_OUTPUT, parquet: bool = False) -> SimulationResult:
     """Run the closed loop once, as ``flexlink cosim run`` does.
@@ -285,6 +285,9 @@ def simulate(*, controller: str | None = None, states: str | None = None,
         Chalhoub et al.'s. Default: the system's ``design``, else ``robust`` at 1 ms on
         either master and ``paper`` at other steps
         (:func:`flexlink.designs.default_design_for`).
+    fmi : {2, 3}
+        The FMI standard of flexlink's FMUs (``--fmi``): FMI 2.0 or FMI 3.0
+        co-simulation, built from the same tables and cores (the same results).
     out : path, optional
         Write the run folder there (``config.toml``, ``results.csv``,
         ``summary.json``, ``run.rrd`` with ``rerun="save"``), as a unit, like
@@ -330,7 +333,8 @@ def simulate(*, controller: str | None = None, states: str | None = None,
 
     options = _scenario(controller=controller, states=states, plant_modes=plant_modes,
                         sensor=sensor, master=master, step=step, stop=stop, theta_d=theta_d,
-                        params=params, config=config, system=system, design=design)
+                        params=params, config=config, system=system, design=design,
+                        fmi=fmi)
     problems = []
     try:
         mode, url = parse_rerun_mode(rerun) if isinstance(rerun, str) else ("?", None)
@@ -466,7 +470,7 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
           stop: float | None = None, theta_d: float | None = None,
           params: Params | None = None, config: str | os.PathLike | None = None,
           system: Mapping[str, Any] | SystemSpec | None = None,
-          design: str | None = None) -> pandas.DataFrame:
+          design: str | None = None, fmi: int = 2) -> pandas.DataFrame:
     """Run a set of co-simulations on Dask, one row per point, as ``flexlink sweep``.
 
     Parameters
@@ -491,7 +495,7 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
         Keep each point's run folder in ``out/runs/`` (needs ``out``).
     controller, states, plant_modes, sensor, master, step, stop, theta_d
         The scenario every point starts from (as :func:`simulate`).
-    params, config, system, design
+    params, config, system, design, fmi
         The scenario every point starts from (as :func:`simulate`).
 
     Returns
@@ -516,7 +520,7 @@ def sweep(grid: Mapping[str, Any], *, samples: int | None = None, seed: int = 0,
 
     base = _scenario(controller=controller, states=states, plant_modes=plant_modes,
                      sensor=sensor, master=master, step=step, stop=stop, theta_d=theta_d,
-                     params=params, config=config, system=system, design=design)
+                     params=params, config=config, system=system, design=design, fmi=fmi)
     problems: list[str] = []
     axes = []
     if not isinstance(grid, Mapping):
