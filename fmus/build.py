@@ -46,6 +46,7 @@ from xml.etree.ElementTree import Element, SubElement, indent, tostring
 from .native import (
     C_LIBRARIES,
     PYTHON_RECORD,
+    SHIM3_SOURCE,
     cached_plant_kernel,
     compile_library,
     compile_shim,
@@ -159,6 +160,7 @@ def _digest(files: dict[str, Path], key: str, fmi: int = 2) -> str:
         import pythonfmu3
 
         digest.update(f"FMI {fmi}, pythonfmu3 {pythonfmu3.__version__}\n".encode())
+        digest.update(SHIM3_SOURCE.read_bytes())
     for source in _BUILDER_SOURCES:
         digest.update(source.read_bytes())
     for source, _ in C_LIBRARIES.get(key, ()):
@@ -530,6 +532,10 @@ def _build_fmu3(spec: FmuSpec, dest_dir: Path) -> Path:
             entries = {info.filename: zin.read(info) for info in zin.infolist()
                        if info.filename != "modelDescription.xml" and not info.is_dir()}
         entries["modelDescription.xml"] = xml
+        # pythonfmu3's runtime moves aside; the shim takes its name and loads it.
+        runtime = f"binaries/{PLATFORM_3}/{spec.model_identifier}"
+        entries[f"{runtime}_pythonfmu3.so"] = entries.pop(f"{runtime}.so")
+        entries[f"{runtime}.so"] = compile_shim(tmp_path, SHIM3_SOURCE)
         entries.update(extra)
         entries.update(_bytecode(entries))
         write_zip(buffer, entries, executable=lambda name: name.startswith("binaries/"))

@@ -21,29 +21,32 @@ from pathlib import Path
 
 from .plant.kernel import KERNEL_SOURCE, LIBRARY_NAME
 
-__all__ = ["SHIM_SOURCE", "C_LIBRARIES", "LIBRARY_CFLAGS", "PYTHON_RECORD", "compile_shim",
-           "compile_library", "cached_plant_kernel", "default_cache_dir", "shared_libpython",
-           "python_folders", "python_record"]
+__all__ = ["SHIM_SOURCE", "SHIM3_SOURCE", "C_LIBRARIES", "LIBRARY_CFLAGS", "PYTHON_RECORD",
+           "compile_shim", "compile_library", "cached_plant_kernel", "default_cache_dir",
+           "shared_libpython", "python_folders", "python_record"]
 
 SHIM_SOURCE = Path(__file__).resolve().parent / "status_shim.c"
+#: The FMI 3.0 FMUs' binary, in front of pythonfmu3's runtime.
+SHIM3_SOURCE = Path(__file__).resolve().parent / "status_shim3.c"
 
 
-def compile_shim(workdir: Path) -> bytes:
-    """Compile ``status_shim.c`` (the FMU's Linux binary) and return its bytes."""
+def compile_shim(workdir: Path, source: Path = SHIM_SOURCE) -> bytes:
+    """Compile ``status_shim.c`` (the FMU's Linux binary; ``SHIM3_SOURCE`` for FMI 3.0)
+    and return its bytes."""
     import fmpy
 
     headers = Path(fmpy.__file__).parent / "c-code"
-    out = workdir / "shim.so"
+    out = workdir / f"{source.stem}.so"
     cmd = [
         "cc", "-shared", "-fPIC", "-O2", "-Wall", "-I", str(headers),
-        "-o", str(out), str(SHIM_SOURCE), "-ldl", "-pthread",
+        "-o", str(out), str(source), "-ldl", "-pthread",
     ]
     try:
         subprocess.run(cmd, check=True, capture_output=True, text=True)
     except FileNotFoundError:
         raise RuntimeError("building an FMU needs a C compiler (cc) for its status shim") from None
     except subprocess.CalledProcessError as exc:
-        raise RuntimeError(f"compiling {SHIM_SOURCE.name} failed:\n{exc.stderr}") from None
+        raise RuntimeError(f"compiling {source.name} failed:\n{exc.stderr}") from None
     return out.read_bytes()
 
 
