@@ -1,0 +1,273 @@
+"""The FMI 3.0 FMUs: the same tables and cores as the FMI 2.0 ones, in FMI 3.0's terms.
+
+Through fmpy (its ``FMU3Slave``, ``validate_fmu`` and ``simulate_fmu``): each FMI 3.0
+FMU is valid, runs exactly as its FMI 2.0 twin, and follows the FMI 3.0
+co-simulation state machine call by call. The expected table of allowed calls is
+transcribed from the FMI 3.0 standard (section 4.2, the co-simulation state
+machine, for an FMU without event mode, configuration mode or clocks), not from
+the code; flexlink's one deviation is FMI 2.0's (inputs may be set in the error
+state, to prepare a restart from a stored FMU state).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from flexlink.fmus.build import FMU_SPECS, cached_fmu
+from flexlink.fmus.lifecycle import ALLOWED_STATES_3, STATE_LABELS_3, State
+from flexlink.orchestrator.scenario import (
+    ScenarioOptions,
+    build_system,
+    parameter_validators,
+)
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+from fmpy.validation import validate_fmu
+
+import flexlink
+from flexlink.profiles import paper_like_torque
+
+STEP = 1e-3
+
+# columns: instantiated, initialization mode, step mode, terminated, error
+FMI3_TABLE = {
+    "fmi3EnterInitializationMode": "x....",
+    "fmi3ExitInitializationMode":  ".x...",
+    "fmi3DoStep":                  "..x..",
+    "fmi3Terminate":               "..x..",
+    "fmi3Reset":                   "xxxxx",
+    "fmi3GetFloat64":              ".xxxx",
+    "fmi3GetInt32":                ".xxxx",
+    "fmi3GetBoolean":              ".xxxx",
+    "fmi3GetString":               ".xxxx",
+    "fmi3SetFloat64":              "xxx.d",
+    "fmi3SetInt32":                "xxx.d",
+    "fmi3SetBoolean":              "xxx.d",
+    "fmi3SetString":               "xxx.d",
+    "fmi3GetFMUState":             "xxxxx",
+    "fmi3SetFMUState":             "xxxxx",
+}
+COLUMNS = (State.INSTANTIATED, State.INITIALIZATION_MODE, State.STEP_COMPLETE,
+           State.TERMINATED, State.ERROR)
+
+
+@pytest.fixture(scope="session")
+def fmi3_fmus(fmu_cache) -> dict:
+    """Every flexlink FMU as FMI 3.0, built from the current sources, by key."""
+    return {key: cached_fmu(key, fmu_cache, fmi=3) for key in FMU_SPECS}
+
+
+class Instance3:
+    """An FMI 3.0 instance through fmpy, with its log messages."""
+
+    def __init__(self, fmu, name: str = "fmi3") -> None:
+        self.md = read_model_description(str(fmu))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.messages: list[tuple[int, str]] = []
+        self.slave = FMU3Slave(guid=self.md.guid, unzipDirectory=extract(str(fmu)),
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName=name)
+        sink = self.messages
+        self.slave.instantiate(logMessage=lambda env, status, category, message: sink.append(
+            (status, message.decode())))
+
+    def status(self, call) -> int:
+        try:
+            call()
+        except FMICallException as exc:
+            return int(exc.status)
+        return 0
+
+    def into(self, state: State) -> None:
+        """From a reset, drive the instance into ``state`` through allowed calls."""
+        s = self.slave
+        s.reset()
+        if state is State.INSTANTIATED:
+            return
+        s.enterInitializationMode(startTime=0.0)
+        if state is State.INITIALIZATION_MODE:
+            return
+        s.exitInitializationMode()
+        s.doStep(0.0, STEP)
+        if state is State.TERMINATED:
+            s.terminate()
+        elif state is State.ERROR:
+            assert self.status(lambda: s.doStep(STEP, 0.0)) == 3  # a bad step size
+
+
+def test_the_table_is_the_fmi3_table():
+    assert set(ALLOWED_STATES_3) >= set(FMI3_TABLE)
+    for call, row in FMI3_TABLE.items():
+        expected = {s for s, mark in zip(COLUMNS, row, strict=True) if mark != "."}
+        assert ALLOWED_STATES_3[call] == expected, call
+
+
+@pytest.fixture(scope="module")
+def plant3(fmi3_fmus):
+    inst = Instance3(fmi3_fmus["plant"], "p3")
+    yield inst
+    inst.slave.freeInstance()
+
+
+def _calls(inst: Instance3) -> dict:
+    """One plausible call per FMI 3.0 function, each valid for its variables."""
+    s, vr = inst.slave, inst.vr
+
+    def set_state():
+        state = s.getFMUState()
+        s.setFMUState(state)
+        s.freeFMUState(state)
+
+    return {
+        "fmi3EnterInitializationMode": lambda: s.enterInitializationMode(startTime=0.0),
+        "fmi3ExitInitializationMode": s.exitInitializationMode,
+        "fmi3DoStep": lambda: s.doStep(0.0, STEP),
+        "fmi3Terminate": s.terminate,
+        "fmi3Reset": s.reset,
+        "fmi3GetFloat64": lambda: s.getFloat64([vr["theta"]]),
+        "fmi3GetInt32": lambda: s.getInt32([vr["n_modes"]]),
+        "fmi3GetBoolean": lambda: s.getBoolean([vr["centrifugal_stiffening"]]),
+        "fmi3GetString": lambda: s.getString([]),
+        "fmi3SetFloat64": lambda: s.setFloat64([vr["tau"]], [1.0]),
+        # (the plant's only Int32 and Boolean variables are parameters)
+        "fmi3SetInt32": lambda: s.setInt32([], []),
+        "fmi3SetBoolean": lambda: s.setBoolean([], []),
+        "fmi3SetString": lambda: s.setString([], []),
+        "fmi3GetFMUState": lambda: s.freeFMUState(s.getFMUState()),
+        "fmi3SetFMUState": set_state,
+    }
+
+
+@pytest.mark.parametrize("state", COLUMNS, ids=lambda s: s.value)
+@pytest.mark.parametrize("call", sorted(FMI3_TABLE))
+def test_a_call_is_refused_exactly_where_the_fmi3_table_says(plant3, state, call):
+    plant3.into(state)
+    before = len(plant3.messages)
+    status = plant3.status(_calls(plant3)[call])
+    said = [text for _, text in plant3.messages[before:]]
+    refused = [m for m in said if "is not allowed in state" in m]
+    if FMI3_TABLE[call][COLUMNS.index(state)] != ".":
+        assert status <= 1 and not refused, said
+    else:
+        assert status == 3, said  # fmi3Error: the instance is still there
+        label = STATE_LABELS_3[state]
+        assert len(refused) == 1 and call in refused[0] and f"'{label}'" in refused[0]
+        # the error state: no step until a state is restored or the instance reset
+        assert plant3.status(lambda: plant3.slave.doStep(0.0, STEP)) == 3
+        assert "failed earlier" in plant3.messages[-1][1]
+
+
+def test_reset_after_an_error_starts_afresh_with_the_start_values(plant3):
+    s, vr = plant3.slave, plant3.vr
+    plant3.into(State.INITIALIZATION_MODE)
+    s.setFloat64([vr["theta_start"]], [0.4])
+    s.exitInitializationMode()
+    assert s.getFloat64([vr["theta"]]) == [0.4]
+    s.setFloat64([vr["tau"]], [math.nan])
+    assert plant3.status(lambda: s.doStep(0.0, STEP)) == 3
+    assert "input tau = nan" in plant3.messages[-1][1]
+    s.reset()
+    s.enterInitializationMode(startTime=0.0)
+    s.exitInitializationMode()
+    assert s.getFloat64([vr["theta"]]) == [0.0]  # theta_start's start value again
+    s.setFloat64([vr["tau"]], [50.0])
+    s.doStep(0.0, STEP)
+    assert s.getFloat64([vr["theta"]])[0] > 0.0
+
+
+def test_calls_these_fmus_do_not_offer_are_errors_not_the_end_of_the_process(plant3):
+    s, vr = plant3.slave, plant3.vr
+    plant3.into(State.STEP_COMPLETE)
+    for call, refused in (
+            ("fmi3GetFloat32", lambda: s.getFloat32([vr["theta"]])),
+            ("fmi3EnterEventMode", s.enterEventMode),
+            ("fmi3GetOutputDerivatives", lambda: s.getOutputDerivatives([vr["theta"]], [1]))):
+        assert plant3.status(refused) == 3, call
+        assert call in plant3.messages[-1][1]
+    assert plant3.status(lambda: s.getInt64([vr["n_modes"]])) == 3
+    assert "n_modes is an Int32: read it with fmi3GetInt32" in plant3.messages[-1][1]
+
+
+@pytest.mark.parametrize("key", sorted(FMU_SPECS))
+def test_each_fmi3_fmu_is_valid_for_fmpy(fmi3_fmus, key):
+    assert validate_fmu(str(fmi3_fmus[key])) == []
+    md = read_model_description(str(fmi3_fmus[key]))
+    assert md.fmiVersion == "3.0"
+    types = {v.name: v.type for v in md.modelVariables}
+    table = {v.name: v for v in FMU_SPECS[key].slave_class().VARIABLES}
+    for name, var in table.items():
+        assert types[name] == {"Real": "Float64", "Integer": "Int32"}.get(var.type, var.type)
+    outputs = {u.variable.name: {d.name for d in u.dependencies or ()}
+               for u in md.outputs}
+    assert outputs == {v.name: set(v.depends_on) for v in table.values()
+                       if v.causality == "output"}
+    assert {u.variable.name for u in md.initialUnknowns} == set(outputs)
+
+
+def _inputs(key: str, t: np.ndarray) -> dict[str, np.ndarray]:
+    if key == "plant":
+        return {"tau": np.array([paper_like_torque(x) for x in t])}
+    if key == "observer":
+        return {"tau": 2.0 * np.sin(5 * t), "theta": 0.1 * (1 - np.cos(5 * t))}
+    if key == "encoder":
+        return {"theta": 0.2 * np.sin(5 * t)}
+    return {"theta": 0.2 * np.sin(5 * t), "q1": 1e-3 * np.sin(30 * t),
+            "theta_dot": np.cos(5 * t), "q1_dot": 0.03 * np.cos(30 * t)}
+
+
+@pytest.mark.parametrize("key", sorted(FMU_SPECS))
+def test_simulate_fmu_gives_the_fmi2_twins_outputs_bit_for_bit(all_fmus, fmi3_fmus, key):
+    variables = FMU_SPECS[key].slave_class().VARIABLES
+    inputs = [v.name for v in variables if v.causality == "input"]
+    t = np.arange(0.0, 0.3 + STEP / 2, STEP)
+    signals = _inputs(key, t)
+    assert sorted(signals) == sorted(inputs)
+    table = np.zeros(len(t), dtype=[("time", float)] + [(n, float) for n in inputs])
+    table["time"] = t
+    for name in inputs:
+        table[name] = signals[name]
+    runs = [simulate_fmu(str(fmus[key]), stop_time=0.3, output_interval=STEP, input=table)
+            for fmus in (all_fmus, fmi3_fmus)]
+    outputs = [v.name for v in variables if v.causality == "output"]
+    moving = 0
+    for name in outputs:
+        np.testing.assert_array_equal(runs[1][name], runs[0][name], err_msg=name)
+        moving += np.ptp(runs[0][name]) > 0
+    assert moving > 0  # the inputs drove the outputs: a comparison of something
+
+
+def test_a_system_may_mix_fmi2_and_fmi3_fmus(all_fmus, fmi3_fmus):
+    from flexlink.orchestrator.master import CoSimulation
+    from flexlink.orchestrator.schedules import schedule_named
+
+    spec, problems = build_system(ScenarioOptions(stop=0.3))
+    assert not problems
+    keys = sorted({i.fmu for i in spec.instances.values()})
+    runs = {}
+    for label, fmus in (("fmi2", all_fmus),
+                        ("mixed", {**all_fmus, "plant": fmi3_fmus["plant"]})):
+        sim = CoSimulation(spec, {k: fmus[k] for k in keys}, schedule_named("gauss-seidel"),
+                           validators=parameter_validators(keys))
+        result = sim.run()
+        assert result.error is None
+        runs[label] = result.values
+    np.testing.assert_array_equal(runs["mixed"], runs["fmi2"])
+
+
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
+def test_the_default_job_writes_the_same_results_csv_in_either_standard(fmu_cache, monkeypatch,
+                                                                       tmp_path, master):
+    monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
+    written = {}
+    for fmi in (2, 3):
+        flexlink.simulate(master=master, fmi=fmi, out=tmp_path / f"fmi{fmi}")
+        written[fmi] = (tmp_path / f"fmi{fmi}" / "results.csv").read_bytes()
+    assert len(written[2]) > 100_000 and written[3] == written[2]
+
+
+def test_an_unknown_standard_is_refused_naming_the_allowed_ones():
+    with pytest.raises(ValueError, match="fmi=4: allowed are 2 .FMI 2.0. and 3 .FMI 3.0."):
+        flexlink.simulate(fmi=4)
