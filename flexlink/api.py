@@ -392,7 +392,8 @@ def export(out: str | os.PathLike, *, master: str = "jacobi",
            controller: str = DEFAULT_SCENARIO.controller, states: str = DEFAULT_SCENARIO.states,
            plant_modes: int = DEFAULT_SCENARIO.plant_modes,
            sensor: str = DEFAULT_SCENARIO.sensor, step: float = DEFAULT_SCENARIO.step,
-           stop: float = DEFAULT_SCENARIO.stop, force: bool = False) -> dict[str, Path]:
+           stop: float = DEFAULT_SCENARIO.stop, force: bool = False,
+           fmi: int = 2) -> dict[str, Path]:
     """Write the FMUs, an SSP package of the closed loop and reference runs into ``out``,
     as ``flexlink export OUT`` does.
 
@@ -411,6 +412,9 @@ def export(out: str | os.PathLike, *, master: str = "jacobi",
         Write even without a parameter set validated for ``master`` at ``step``
         (with an :class:`~flexlink.export.UnvalidatedExportWarning`), or into a
         folder holding files the export did not write.
+    fmi : {2, 3}
+        The FMI standard of the FMUs (``--fmi``). FMI 3.0: the FMUs and their
+        reference runs, no SSP package (the README says why).
 
     Returns
     -------
@@ -434,7 +438,7 @@ def export(out: str | os.PathLike, *, master: str = "jacobi",
     return export_preset(Path(out), master=options.master, controller=controller,
                          states=states, plant_modes=plant_modes, sensor=sensor,
                          step=options.step, stop=options.stop, force=force,
-                         names={"step": "step", "stop": "stop"})
+                         names={"step": "step", "stop": "stop"}, fmi=fmi)
 
 
 @contextmanager

@@ -51,12 +51,16 @@ def _fail(message: str, code: int = 2) -> None:
               help="Write even when no parameter set is validated for --master at --step, or "
                    "when DIRECTORY holds files flexlink export did not write (files of the "
                    "same name are replaced, with a warning; the others are kept).")
+@click.option("--fmi", type=click.Choice(["2", "3"]), default="2", show_default=True,
+              help="FMI standard of the FMUs: 2 (with the SSP package) or 3 (FMI 3.0 "
+                   "co-simulation FMUs and their reference runs; no SSP, see the README).")
 @click.option("--host-env", is_flag=True,
               help="Print the FLEXLINK_LIBPYTHON and PYTHONPATH lines that make a non-Python "
                    "host use this Python for the FMUs (optional: each FMU records the Python "
                    "that built it), and exit.")
 def export(directory: Path | None, master: str, controller: str, states: str, plant_modes: str,
-           sensor: str, step: float, stop: float, force: bool, host_env: bool) -> None:
+           sensor: str, step: float, stop: float, force: bool, fmi: str,
+           host_env: bool) -> None:
     """Write the FMUs, an SSP package of the closed loop and reference runs into DIRECTORY.
 
     Refuses (exit 2, nothing written) a --master and --step with no validated parameter
@@ -87,7 +91,7 @@ def export(directory: Path | None, master: str, controller: str, states: str, pl
         try:
             written = export_preset(directory, master=master, controller=controller,
                                     states=states, plant_modes=int(plant_modes), sensor=sensor,
-                                    step=step, stop=stop, force=force)
+                                    step=step, stop=stop, force=force, fmi=int(fmi))
         except ConfigError as exc:
             _fail("; ".join(exc.problems))
         except ExportRefusedError as exc:

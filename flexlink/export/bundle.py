@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..orchestrator.archive import file_sha256
 from ..orchestrator.parameter_sets import validated_steps_text
-from .readme import readme_text
+from .readme import readme_text, readme_text_fmi3
 from .references import write_reference_run
 from .ssp import write_ssp
 
@@ -129,7 +129,7 @@ def _parameter_set(master: str, step: float, force: bool, problems: list[str]):
 
 def export_preset(directory: Path, *, master: str, controller: str, states: str,
                   plant_modes: int, sensor: str, step: float, stop: float, force: bool = False,
-                  names: Mapping[str, str] | None = None) -> dict[str, Path]:
+                  names: Mapping[str, str] | None = None, fmi: int = 2) -> dict[str, Path]:
     """The bundle of one of the paper's closed loops (``flexlink export`` and
     :func:`flexlink.export`): the preset, then :func:`write_export`.
 
@@ -140,6 +140,8 @@ def export_preset(directory: Path, *, master: str, controller: str, states: str,
         The loop and the master it is for (see
         :func:`~flexlink.orchestrator.system.preset`).
     force : bool
+        See :func:`write_export`.
+    fmi : {2, 3}
         See :func:`write_export`.
     names : mapping, optional
         How messages name ``step`` and ``stop`` (default ``--step``, ``--stop``).
@@ -161,12 +163,12 @@ def export_preset(directory: Path, *, master: str, controller: str, states: str,
     if problems:
         raise ConfigError(problems)
     return write_export(directory, preset(controller, states, int(plant_modes), step, stop,
-                                          sensor), master=master, force=force)
+                                          sensor), master=master, force=force, fmi=fmi)
 
 
 def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None = None, *,
                  master: str = "jacobi", force: bool = False,
-                 reference_stop: float | None = None) -> dict[str, Path]:
+                 reference_stop: float | None = None, fmi: int = 2) -> dict[str, Path]:
     """Write flexlink's FMUs (every one of ``FMU_SPECS``), the SSP of ``scenario`` for
     ``master``, the reference runs, a README and the manifest.
 
@@ -188,6 +190,10 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
         with a warning.
     reference_stop : float, optional
         Stop time of the reference runs [s] (default: each FMU's DefaultExperiment).
+    fmi : {2, 3}
+        The FMI standard of the FMUs. FMI 3.0: the FMUs and their reference runs, and
+        no SSP package (SSP 1.0 is for FMI 2.0 FMUs, and the SSP hosts checked do not
+        run FMI 3.0 ones; the README says so and lists the loop for other hosts).
 
     Returns
     -------
@@ -208,6 +214,8 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
 
     directory = Path(directory)
     problems: list[str] = []
+    if fmi not in (2, 3) or isinstance(fmi, bool):
+        problems.append(f"fmi = {fmi!r}: allowed are 2 (FMI 2.0) and 3 (FMI 3.0)")
     if directory.exists() and not directory.is_dir():
         problems.append(f"{directory} exists and is not a folder")
     parameter_set = _parameter_set(master, scenario.step, force, problems)
@@ -222,12 +230,14 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
 
     spec = copy.deepcopy(scenario)
     bind_set(spec, roles_of(spec), parameter_set)
-    paths = {k: Path(fmu_paths[k]) if fmu_paths and k in fmu_paths else cached_fmu(k)
+    paths = {k: Path(fmu_paths[k]) if fmu_paths and k in fmu_paths else cached_fmu(k, fmi=fmi)
              for k in FMU_SPECS}
     models = {k: read_model_description(str(p)).coSimulation.modelIdentifier
               for k, p in paths.items()}
     written = {f"fmu:{k}": directory / f"{m}.fmu" for k, m in models.items()}
-    written["ssp"] = directory / SSP_NAME
+    with_ssp = fmi == 2
+    if with_ssp:
+        written["ssp"] = directory / SSP_NAME
     written.update({f"ref:{k}": directory / f"{m}_ref.csv" for k, m in models.items()})
     written["README"] = directory / "README.md"
     names = {p.name for p in written.values()} | {
@@ -242,15 +252,17 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
         for key, src in paths.items():
             shutil.copyfile(src, written[f"fmu:{key}"])
             made.add(written[f"fmu:{key}"].name)
-        write_ssp(spec, paths, written["ssp"])
-        made.add(SSP_NAME)
+        if with_ssp:
+            write_ssp(spec, paths, written["ssp"])
+            made.add(SSP_NAME)
         recordings: dict = {}
         for key in paths:
             files = write_reference_run(key, paths[key], directory, stop=reference_stop,
                                         loop_fmus=paths, recordings=recordings)
             made.update(p.name for p in files.values())
-        written["README"].write_text(readme_text(spec, models, SSP_NAME, master,
-                                                 parameter_set))
+        written["README"].write_text(
+            readme_text(spec, models, SSP_NAME, master, parameter_set) if with_ssp
+            else readme_text_fmi3(spec, models, master, parameter_set))
         made.add("README.md")
         for stale in sorted(set(previous) - names):
             target = directory / stale

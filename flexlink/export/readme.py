@@ -11,7 +11,7 @@ from __future__ import annotations
 from ..orchestrator.parameter_sets import validated_steps_text
 from .host import HOST_ENVIRONMENT_TEMPLATE
 
-__all__ = ["readme_text", "MASTER_TEXT"]
+__all__ = ["readme_text", "readme_text_fmi3", "MASTER_TEXT", "NO_SSP_FMI3"]
 
 #: What each master schedule does, as the README says it.
 MASTER_TEXT = {
@@ -161,6 +161,94 @@ def readme_text(spec, models: dict[str, str], ssp_name: str, master: str,
         "set, `doStep(t_k, StepSize)` is called and the outputs after it are row `k+1`. "
         "Inputs are held over each step (`canInterpolateInputs=\"false\"`; the rows are the "
         "communication points, so linear interpolation gives the same values). Compare "
+        "within `RelTol` times each signal's peak magnitude, e.g.",
+        "",
+        "```python",
+        "from fmpy import simulate_fmu",
+        "from fmpy.util import read_csv",
+        "",
+        "result = simulate_fmu(\"<Model>.fmu\", input=read_csv(\"<Model>_in.csv\"),",
+        "                      stop_time=<StopTime>, output_interval=<StepSize>)",
+        "```",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+#: Why an FMI 3.0 bundle has no SSP package, as its README says it.
+NO_SSP_FMI3 = (
+    "SSP 1.0, the version flexlink writes, predates FMI 3.0: its connector types "
+    "(`ssc:Real`, `ssc:Integer`, ...) are FMI 2.0's. SSP 2.0 adds FMI 3.0 components "
+    "(`Float64`, `Int32`, ... connectors). Neither SSP host flexlink checks runs FMI 3.0 "
+    "FMUs: fmpy's `simulate_ssp` (fmpy 0.3) instantiates every FMU that is not FMI 1.0 "
+    "as an FMI 2.0 one, and OSP libcosim (libcosimpy 0.0.6) ended the process on adding "
+    "an FMI 3.0 FMU. For an SSP, export the FMI 2.0 FMUs (`flexlink export`, without "
+    "`--fmi 3`); an FMI 3.0 host runs the loop from the tables below."
+)
+
+
+def readme_text_fmi3(spec, models: dict[str, str], master: str, parameter_set) -> str:
+    """The README of an FMI 3.0 bundle: the FMUs, their reference runs and the loop.
+
+    Parameters as :func:`readme_text` (there is no SSP).
+    """
+    step, stop = spec.step, spec.stop
+    lines = [
+        "# flexlink export (FMI 3.0)",
+        "",
+        "FMI 3.0 co-simulation FMUs of the single-link flexible arm of Chalhoub et al. (2006), "
+        "built from the same variable tables and numerical cores as flexlink's FMI 2.0 FMUs "
+        "(flexlink's master gives the same results with either), and one reference run per "
+        "FMU.",
+        "",
+        "| file | what |",
+        "| --- | --- |",
+        *[f"| `{m}.fmu` | FMI 3.0 co-simulation FMU |" for m in sorted(models.values())],
+        "| `<Model>_in.csv`, `<Model>_ref.csv`, `<Model>_ref.opt` | reference runs, FMI "
+        "cross-check layout |",
+        "| `flexlink-export.sha256` | what `flexlink export` wrote here "
+        "(`sha256sum -c flexlink-export.sha256`) |",
+        "",
+        "## No SSP package",
+        "",
+        NO_SSP_FMI3,
+        "",
+        "## What every host needs",
+        "",
+        "The FMUs run Python code (`needsExecutionTool=\"true\"`): a Python process (fmpy, "
+        "flexlink) with CPython 3.11 or newer, numpy, scipy and pythonfmu3 importable. Unlike "
+        "the FMI 2.0 FMUs, these do not yet load a libpython themselves: a host that is not "
+        "a Python process gets NULL from `fmi3InstantiateCoSimulation`, with a message "
+        "(fmi3Fatal) saying so.",
+        "",
+        "## The closed loop",
+        "",
+        f"For {MASTER_TEXT[master]}",
+        "",
+        f"Communication step: **{step:g} s** (stop time {stop:g} s). "
+        + _parameter_set_text(master, step, parameter_set)[0],
+        "",
+        "| component | FMU |",
+        "| --- | --- |",
+        *[f"| `{n}` | `{models[i.fmu]}.fmu` |" for n, i in spec.instances.items()],
+        "",
+        "| from | to |",
+        "| --- | --- |",
+        *[f"| `{c.source}` | `{c.target}` |" for c in spec.connections],
+        "",
+        "| component | parameter | value |",
+        "| --- | --- | --- |",
+        *[f"| `{n}` | `{k}` | {v!r} |" for n, i in spec.instances.items()
+          for k, v in i.parameters.items()],
+        "",
+        "## Reference runs",
+        "",
+        "Each FMU on its own over its `DefaultExperiment`, in the convention of the FMI "
+        "cross-check hosts (Reference-FMUs' `fmusim`, `fmpy.simulate_fmu`): row 0 of "
+        "`_ref.csv` holds the outputs after initialization with the inputs of row 0 of "
+        "`_in.csv`; then at each `t_k` the inputs of `t_k` are set, "
+        "`fmi3DoStep(t_k, StepSize)` is called and the outputs after it are row `k+1`. "
+        "Inputs are held over each step; the rows are the communication points. Compare "
         "within `RelTol` times each signal's peak magnitude, e.g.",
         "",
         "```python",

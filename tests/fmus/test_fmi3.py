@@ -271,3 +271,52 @@ def test_the_default_job_writes_the_same_results_csv_in_either_standard(fmu_cach
 def test_an_unknown_standard_is_refused_naming_the_allowed_ones():
     with pytest.raises(ValueError, match="fmi=4: allowed are 2 .FMI 2.0. and 3 .FMI 3.0."):
         flexlink.simulate(fmi=4)
+
+
+@pytest.fixture(scope="module")
+def exports(fmu_cache, tmp_path_factory):
+    """``flexlink.export`` of the default loop in either standard."""
+    import os
+
+    old = os.environ.get("FLEXLINK_CACHE")
+    os.environ["FLEXLINK_CACHE"] = str(fmu_cache)
+    try:
+        out = tmp_path_factory.mktemp("exports")
+        return {fmi: (out / f"fmi{fmi}", flexlink.export(out / f"fmi{fmi}", fmi=fmi))
+                for fmi in (2, 3)}
+    finally:
+        if old is None:
+            del os.environ["FLEXLINK_CACHE"]
+        else:
+            os.environ["FLEXLINK_CACHE"] = old
+
+
+def test_export_fmi3_writes_the_fmi3_fmus_and_the_same_references_without_an_ssp(exports):
+    folder, written = exports[3]
+    models = sorted(spec.model_identifier for spec in FMU_SPECS.values())
+    assert "ssp" not in written and not list(folder.glob("*.ssp"))
+    for model in models:
+        assert read_model_description(str(folder / f"{model}.fmu")).fmiVersion == "3.0"
+        for suffix in ("_in.csv", "_ref.csv", "_ref.opt"):  # the FMI 2.0 bundle's, exactly
+            assert (folder / f"{model}{suffix}").read_bytes() == \
+                (exports[2][0] / f"{model}{suffix}").read_bytes(), model + suffix
+    readme = (folder / "README.md").read_text()
+    assert "SSP 1.0" in readme and "SSP 2.0" in readme and "simulate_ssp" in readme
+    assert "plant.theta" in readme  # the loop, for a host to wire up
+
+
+@pytest.mark.parametrize("key", sorted(FMU_SPECS))
+def test_fmpy_simulate_fmu_reproduces_each_fmi3_reference(exports, key):
+    from flexlink.export import read_reference_run
+
+    folder = exports[3][0]
+    model = FMU_SPECS[key].model_identifier
+    run = read_reference_run(folder, model)
+    got = simulate_fmu(str(folder / f"{model}.fmu"), start_time=run.start_time,
+                       stop_time=run.stop_time, output_interval=run.step_size,
+                       input=run.inputs, output=run.output_names)
+    assert len(got) == len(run.reference) == 5001
+    for name in run.output_names:
+        np.testing.assert_allclose(got[name], run.reference[name], rtol=0,
+                                   atol=run.tolerance(name), err_msg=name)
+        assert got[name][0] == run.reference[name][0], name
