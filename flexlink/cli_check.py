@@ -1,4 +1,4 @@
-"""``flexlink fmus check``: the FMI 2.0 compliance suite on the command line."""
+"""``flexlink fmus check``: the FMI 2.0 and 3.0 compliance suite on the command line."""
 
 from __future__ import annotations
 
@@ -22,11 +22,16 @@ __all__ = ["check"]
                    "it.")
 @click.option("--cycles", type=click.IntRange(1, 100000), default=40, show_default=True,
               help="Instantiate/free cycles of the 'repeated' (memory) check.")
-def check(fmus: tuple[str, ...], as_json: bool, ref_dir: Path | None, cycles: int) -> None:
-    """Check FMI 2.0 co-simulation FMUs: flexlink's five by default.
+@click.option("--fmi", type=click.Choice(["2", "3"]), default="2", show_default=True,
+              help="FMI standard of flexlink's FMUs named by key (an .fmu file is checked in "
+                   "its own standard).")
+def check(fmus: tuple[str, ...], as_json: bool, ref_dir: Path | None, cycles: int,
+          fmi: str) -> None:
+    """Check FMI 2.0 or 3.0 co-simulation FMUs: flexlink's five by default.
 
     FMU is a path to a .fmu file or the name of one of flexlink's FMUs (plant, csmc,
-    fsmc, observer, encoder; built on demand). Exits with status 1 when any check fails.
+    fsmc, observer, encoder; built on demand, for --fmi). Exits with status 1 when any
+    check fails.
     """
     from flexlink.compliance import check_fmus, format_table
     from flexlink.fmus.build import FMU_SPECS, cached_fmu
@@ -34,7 +39,7 @@ def check(fmus: tuple[str, ...], as_json: bool, ref_dir: Path | None, cycles: in
     chosen: dict[str, Path] = {}
     for item in fmus or tuple(FMU_SPECS):
         if item in FMU_SPECS:
-            chosen[item] = cached_fmu(item)
+            chosen[item] = cached_fmu(item, fmi=int(fmi))
         elif Path(item).is_file():
             chosen[item] = Path(item)
         else:

@@ -209,3 +209,88 @@ def test_a_check_leaves_nothing_in_the_temp_dir(fmu_cache, tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "0 failed" in proc.stdout
     assert list(tmp.iterdir()) == []
+
+
+# ------------------------------------------------------------------ FMI 3.0
+_BROKEN_SLAVE_3 = '''
+import math
+
+from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64
+
+
+class {name}(Fmi3Slave):
+    author = "flexlink tests"
+    description = "A deliberately broken FMI 3.0 FMU (NaN after 2 ms)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 0.5
+        self.y = 0.0
+        self.time = 0.0
+        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous))
+        self.register_variable(Float64("u", causality=Fmi3Causality.input, start=0.5))
+        self.register_variable(Float64("y", causality=Fmi3Causality.output))
+
+    def do_step(self, current_time, step_size):
+        self.y = math.nan if current_time > 0.002 else 2.0 * self.u
+        return True
+'''
+
+
+@pytest.fixture(scope="module")
+def fmi3_fmus(fmu_cache) -> dict[str, Path]:
+    from flexlink.fmus.build import FMU_SPECS, cached_fmu
+
+    return {key: cached_fmu(key, fmu_cache, fmi=3) for key in FMU_SPECS}
+
+
+def test_check_passes_on_our_five_fmi3_fmus(all_fmus, fmi3_fmus, fmu_cache, monkeypatch,
+                                             tmp_path):
+    from flexlink.export import write_reference_run
+
+    for key, path in fmi3_fmus.items():
+        write_reference_run(key, path, tmp_path, stop=0.2, loop_fmus=fmi3_fmus)
+    monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
+    result = CliRunner().invoke(main, ["fmus", "check", "--fmi", "3", "--json", "--ref-dir",
+                                       str(tmp_path), "--cycles", "10"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.output)
+    for fmu in data["fmus"]:
+        checks = {c["name"]: c for c in fmu["checks"]}
+        assert set(checks) == _ALL
+        assert {c["status"] for c in checks.values()} == {"pass"}, fmu
+        assert checks["model-description"]["detail"].startswith("FMI 3.0 co-simulation")
+        assert "after fmi3Reset" in checks["reset"]["detail"]
+        assert "fmi3Error" in checks["forbidden.set-output"]["detail"]
+        assert "fmi3Error" in checks["forbidden.non-finite-input"]["detail"]
+        assert re.search(r"max error 0 x the tolerance", checks["reference-run"]["detail"])
+
+
+def test_check_fails_on_an_fmi3_output_missing_from_initial_unknowns(fmi3_fmus, tmp_path):
+    broken = tmp_path / "FlexlinkPlant.fmu"
+    with zipfile.ZipFile(fmi3_fmus["plant"]) as zin, zipfile.ZipFile(broken, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if info.filename == "modelDescription.xml":
+                entry = b'<InitialUnknown valueReference="1" />'  # theta
+                assert entry in data
+                data = data.replace(entry, b"", 1)
+            zout.writestr(info, data)
+    report = check_fmu(broken, checks=list(STATIC_CHECKS))
+    result = report.result("structure.initial-unknowns")
+    assert result.status == "fail"
+    assert result.detail == 'output(s) neither in InitialUnknowns nor initial="exact": theta'
+    assert report.result("structure.outputs").status == "pass"
+
+
+def test_check_fails_on_an_fmi3_model_that_returns_nan(tmp_path):
+    from pythonfmu3.builder import FmuBuilder
+
+    script = tmp_path / "ReturnsNaN3.py"
+    script.write_text(_BROKEN_SLAVE_3.format(name="ReturnsNaN3"))
+    fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "out"))
+    report = check_fmu(fmu, checks=["model-description", "lifecycle"])
+    assert report.result("model-description").status == "pass"
+    result = report.result("lifecycle")
+    assert result.status == "fail" and "output y = nan" in result.detail

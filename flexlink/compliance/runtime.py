@@ -101,15 +101,16 @@ def _check_reset(s: Session, options: Options) -> str:
     inst = s.new("reset")
     inst.initialize()
     first = inst.run(amplitude=0.01)
-    inst.must("fmi2Reset", inst.slave.reset)
+    reset = inst.named("Reset")
+    inst.must(reset, inst.slave.reset)
     inst.initialize()
     rows = inst.run(amplitude=0.01)
     inst.free()
     diff = _max_diff(rows, first)
     if not diff <= _SAME:
-        raise CheckFailed(f"the run after fmi2Reset differs from the first (max rel. diff "
+        raise CheckFailed(f"the run after {reset} differs from the first (max rel. diff "
                        f"{diff:.3g})")
-    return f"after fmi2Reset the run repeats the first exactly (max rel. diff {diff:.1g})"
+    return f"after {reset} the run repeats the first exactly (max rel. diff {diff:.1g})"
 
 
 def _check_instances(s: Session, options: Options) -> str:
@@ -129,7 +130,7 @@ def _check_instances(s: Session, options: Options) -> str:
             if s.real_inputs:
                 inst.set_vars(s.real_inputs, inst.input_values(inst.time, a))
             inst.step(h)
-            out.append(inst.outputs(f"after fmi2DoStep to t = {inst.time:.6g}"))
+            out.append(inst.outputs(f"after {inst.named('DoStep')} to t = {inst.time:.6g}"))
     for inst in side:
         inst.free()
     diffs = [_max_diff(r, ref) for r, ref in zip(rows, solo, strict=True)]
@@ -178,19 +179,20 @@ def _check_state(s: Session, options: Options) -> str:
     inst.run(0.01, steps[:40])
     saved_time = inst.time
     state = []
-    inst.must("fmi2GetFMUstate", lambda: state.append(inst.slave.getFMUstate()))
-    at_save = inst.outputs("at fmi2GetFMUstate")
+    get, set_ = inst.named("GetFMUstate"), inst.named("SetFMUstate")
+    inst.must(get, lambda: state.append(inst.get_state()))
+    at_save = inst.outputs(f"at {get}")
     first = inst.run(0.01, steps[40:])
     results = []
     for attempt in (1, 2):  # a state can be restored more than once
-        inst.must("fmi2SetFMUstate", lambda: inst.slave.setFMUstate(state[0]))
+        inst.must(set_, lambda: inst.set_state(state[0]))
         inst.time = saved_time
-        restored = inst.outputs("after fmi2SetFMUstate")
+        restored = inst.outputs(f"after {set_}")
         if _max_diff([restored], [at_save]) > _SAME:
-            raise CheckFailed(f"outputs after fmi2SetFMUstate (restore {attempt}) differ from "
-                           "those at fmi2GetFMUstate")
+            raise CheckFailed(f"outputs after {set_} (restore {attempt}) differ from "
+                           f"those at {get}")
         results.append(inst.run(0.01, steps[40:]))
-    inst.must("fmi2FreeFMUstate", lambda: inst.slave.freeFMUstate(state[0]))
+    inst.must(inst.named("FreeFMUstate"), lambda: inst.free_state(state[0]))
     inst.free()
     diff = max(_max_diff(r, first) for r in results)
     if not diff <= _SAME:
@@ -206,22 +208,23 @@ def _first(vs, pred=lambda v: True):
 
 
 def _expect_error(inst: CheckedInstance, status: int, what: str) -> str:
+    error = inst.status_name(_ERROR)
     if status == _ERROR:
-        return f"{what}: fmi2Error{inst.said()}"
+        return f"{what}: {error}{inst.said()}"
     if status == _DISCARD:
-        raise CheckFailed(f"{what} returned fmi2Discard, not fmi2Error")
-    raise CheckFailed(f"{what} was accepted ({STATUS_NAMES[status]})")
+        raise CheckFailed(f"{what} returned {inst.status_name(_DISCARD)}, not {error}")
+    raise CheckFailed(f"{what} was accepted ({inst.status_name(status)})")
 
 
 def _check_set_output(s: Session, options: Options) -> str:
-    v = _first(s.outputs, lambda v: v.type == "Real") or _first(s.outputs)
+    v = _first(s.outputs, lambda v: v.type in ("Real", "Float64")) or _first(s.outputs)
     if v is None:
         raise CheckSkipped("the FMU has no output")
     inst = s.new("forbidden")
     inst.initialize()
-    value = 0.0 if v.type == "Real" else start_value(v)
+    value = 0.0 if v.type in ("Real", "Float64") else start_value(v)
     status = inst.try_set(v, value)
-    detail = _expect_error(inst, status, f"fmi2Set{v.type}(output {v.name})")
+    detail = _expect_error(inst, status, f"{s.prefix}Set{v.type}(output {v.name})")
     inst.free()
     return detail
 
@@ -234,7 +237,8 @@ def _check_set_fixed(s: Session, options: Options) -> str:
     inst.initialize()
     status = inst.try_set(v, start_value(v))
     detail = _expect_error(inst, status,
-                           f"fmi2Set{v.type}(fixed parameter {v.name}) after initialization")
+                           f"{s.prefix}Set{v.type}(fixed parameter {v.name}) after "
+                           "initialization")
     inst.free()
     return detail
 
@@ -242,30 +246,31 @@ def _check_set_fixed(s: Session, options: Options) -> str:
 def _check_non_finite(s: Session, options: Options) -> str:
     v = _first(s.real_inputs)
     if v is None:
-        raise CheckSkipped("the FMU has no Real input")
+        raise CheckSkipped("the FMU has no Real (Float64) input")
     details = []
     for bad in (math.nan, math.inf):
         inst = s.new("forbidden")
         inst.initialize()
         status = inst.try_set(v, bad)
-        where = f"fmi2SetReal({v.name} = {bad!r})"
+        where = f"{s.prefix}Set{v.type}({v.name} = {bad!r})"
+        step = inst.named("DoStep")
         if status <= WARNING:
             t = inst.time
-            status = inst.call("fmi2DoStep", lambda i=inst, t=t: i.slave.doStep(
-                currentCommunicationPoint=t, communicationStepSize=s.h))
-            where += " then fmi2DoStep"
+            status = inst.call(step, lambda i=inst, t=t: i.do_step(t, s.h))
+            where += f" then {step}"
             if status <= WARNING:
-                values = inst.slave.getReal([o.valueReference for o in s.real_outputs])
+                values = inst.get_reals([o.valueReference for o in s.real_outputs])
                 bad_out = [o.name for o, x in zip(s.real_outputs, values, strict=True)
                            if not math.isfinite(x)]
-                raise CheckFailed(f"{where} returned {STATUS_NAMES[status]}"
+                raise CheckFailed(f"{where} returned {inst.status_name(status)}"
                               + (f"; non-finite output(s) {shorten(bad_out)}" if bad_out
                                   else ""))
         if status != _ERROR:
-            raise CheckFailed(f"{where} returned {STATUS_NAMES[status]}, not fmi2Error")
+            raise CheckFailed(f"{where} returned {inst.status_name(status)}, not "
+                              f"{inst.status_name(_ERROR)}")
         details.append(f"{bad!r}")
         inst.free()
-    return f"{v.name} = {' and '.join(details)}: fmi2Error{inst.said()}"
+    return f"{v.name} = {' and '.join(details)}: {inst.status_name(_ERROR)}{inst.said()}"
 
 
 def _check_reference(s: Session, options: Options) -> str:

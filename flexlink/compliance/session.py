@@ -14,16 +14,17 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from flexlink.fmus.table import table_type
 from flexlink.orchestrator.archive import open_fmu
 from flexlink.orchestrator.errors import FmuCallError
-from flexlink.orchestrator.fmi import FATAL, STATUS_NAMES, WARNING, FmuInstance
+from flexlink.orchestrator.fmi import FATAL, WARNING, fmi_major, open_instance
 
 __all__ = ["CheckFailed", "CheckSkipped", "FatalStatus", "Session", "CheckedInstance",
            "start_value"]
 
 
 class FatalStatus(Exception):  # noqa: N818 - named after the status it reports
-    """The FMU answered fmi2Fatal: no further call to any instance is allowed."""
+    """The FMU answered fmi2Fatal (fmi3Fatal): no further call to any instance is allowed."""
 
 
 class CheckFailed(Exception):  # noqa: N818 - an outcome, not an error of the checker
@@ -37,13 +38,21 @@ class CheckSkipped(Exception):  # noqa: N818 - an outcome, not an error of the c
 def start_value(v) -> Any:
     """The declared start value of an fmpy variable, typed (0 / False / "" without one)."""
     s = v.start
-    if v.type == "Real":
+    kind = table_type(v.type)  # FMI 3.0's Float64 is a Real, its Int32 an Integer
+    if kind == "Real":
         return float(s) if s is not None else 0.0
-    if v.type in ("Integer", "Enumeration"):
+    if kind == "Integer":
         return int(float(s)) if s is not None else 0
     if v.type == "Boolean":
         return str(s).lower() in ("true", "1") if s is not None else False
     return "" if s is None else str(s)
+
+
+#: The Real types of FMI 2.0 and FMI 3.0 (the checks drive Float64 as FMI 2.0's Real).
+_REAL = ("Real", "Float64")
+#: FMI 2.0's spelling of an FMU-state call -> FMI 3.0's.
+_STATE_CALLS_3 = {"GetFMUstate": "GetFMUState", "SetFMUstate": "SetFMUState",
+                  "FreeFMUstate": "FreeFMUState"}
 
 
 class Session:
@@ -57,7 +66,10 @@ class Session:
         self.archive = open_fmu(fmu)
         self.md = self.archive.description
         self.cs = self.md.coSimulation
-        self.vars = list(self.md.modelVariables)
+        #: the FMU's standard (2 or 3) and the prefix of its calls' names
+        self.fmi = fmi_major(self.archive)
+        self.prefix = f"fmi{self.fmi}"
+        self.vars = [v for v in self.md.modelVariables if v.causality != "independent"]
         de = self.md.defaultExperiment
         self.t0 = float(de.startTime) if de is not None and de.startTime is not None else 0.0
         self.h = float(de.stepSize) if de is not None and de.stepSize else 1e-3
@@ -65,9 +77,9 @@ class Session:
         self._pattern = self.VARIABLE_STEPS if variable else (1.0,)
         self.steps = self.step_sizes(24)
         self.outputs = [v for v in self.vars if v.causality == "output"]
-        self.real_outputs = [v for v in self.outputs if v.type == "Real"]
+        self.real_outputs = [v for v in self.outputs if v.type in _REAL]
         self.inputs = [v for v in self.vars if v.causality == "input"]
-        self.real_inputs = [v for v in self.inputs if v.type == "Real"]
+        self.real_inputs = [v for v in self.inputs if v.type in _REAL]
         self.parameters = [v for v in self.vars if v.causality == "parameter"
                            and v.variability in ("fixed", "tunable") and v.start is not None]
         self.tunable = [v for v in self.parameters if v.variability == "tunable"]
@@ -88,13 +100,46 @@ class CheckedInstance:
     def __init__(self, session: Session, name: str) -> None:
         self.s = session
         try:
-            self.fmu = FmuInstance(name, session.archive)
+            self.fmu = open_instance(name, session.archive)
         except FmuCallError as exc:
-            raise CheckFailed("fmi2Instantiate failed"
+            raise CheckFailed(f"{self.name_of('Instantiate', session)} failed"
                               + (f" ({exc.fmu_message[:160]})" if exc.fmu_message else "")
                               ) from None
         self.slave = self.fmu.slave
         self.fmu.time = session.t0
+
+    @staticmethod
+    def name_of(call: str, session: Session) -> str:
+        """The FMI call ``call`` (FMI 2.0's spelling, no prefix) in the FMU's standard."""
+        if session.fmi == 3:
+            call = {"Instantiate": "InstantiateCoSimulation",
+                    **_STATE_CALLS_3}.get(call, call)
+        return session.prefix + call
+
+    def named(self, call: str) -> str:
+        """:meth:`name_of` for this instance's FMU."""
+        return self.name_of(call, self.s)
+
+    def status_name(self, status: int) -> str:
+        """``fmi2Error`` or ``fmi3Error`` for 3, and so on."""
+        names = self.fmu.status_names
+        return names[status] if 0 <= status < len(names) else f"status {status}"
+
+    # ------------------------------------------- the calls of either standard
+    def get_reals(self, vrs: list[int]) -> list[float]:
+        return (self.slave.getFloat64 if self.s.fmi == 3 else self.slave.getReal)(vrs)
+
+    def get_state(self):
+        return (self.slave.getFMUState if self.s.fmi == 3 else self.slave.getFMUstate)()
+
+    def set_state(self, state) -> None:
+        (self.slave.setFMUState if self.s.fmi == 3 else self.slave.setFMUstate)(state)
+
+    def free_state(self, state) -> None:
+        (self.slave.freeFMUState if self.s.fmi == 3 else self.slave.freeFMUstate)(state)
+
+    def do_step(self, t: float, h: float):
+        return self.slave.doStep(currentCommunicationPoint=t, communicationStepSize=h)
 
     @property
     def time(self) -> float:
@@ -118,35 +163,39 @@ class CheckedInstance:
         except FmuCallError as exc:
             raise CheckFailed(f"{what} failed: {exc.fmu_message or exc}") from None
         if status == FATAL:
-            raise FatalStatus(f"{what} returned fmi2Fatal{self.said()}")
+            raise FatalStatus(f"{what} returned {self.status_name(FATAL)}{self.said()}")
         return status
 
     def must(self, what: str, fn: Callable[[], Any]) -> None:
         """Run one call that must succeed (fmi2OK or fmi2Warning)."""
         status = self.call(what, fn)
         if status > WARNING:
-            raise CheckFailed(f"{what} returned {STATUS_NAMES[status]}{self.said()}")
+            raise CheckFailed(f"{what} returned {self.status_name(status)}{self.said()}")
 
     # ------------------------------------------------------ get / set
     def _setter(self, typ: str):
         sl = self.slave
+        if self.s.fmi == 3:
+            return getattr(sl, f"set{'Int64' if typ == 'Enumeration' else typ}")
         return {"Real": sl.setReal, "Integer": sl.setInteger, "Enumeration": sl.setInteger,
                 "Boolean": sl.setBoolean, "String": sl.setString}[typ]
 
     def _getter(self, typ: str):
         sl = self.slave
+        if self.s.fmi == 3:
+            return getattr(sl, f"get{'Int64' if typ == 'Enumeration' else typ}")
         return {"Real": sl.getReal, "Integer": sl.getInteger, "Enumeration": sl.getInteger,
                 "Boolean": sl.getBoolean, "String": sl.getString}[typ]
 
     def set_vars(self, variables, values=None) -> None:
         for i, v in enumerate(variables):
             value = start_value(v) if values is None else values[i]
-            self.must(f"fmi2Set{v.type}({v.name})",
+            self.must(f"{self.s.prefix}Set{v.type}({v.name})",
                       lambda v=v, x=value: self._setter(v.type)([v.valueReference], [x]))
 
     def try_set(self, v, value) -> int:
-        """Set one variable; return the status, whatever it is (but fmi2Fatal)."""
-        return self.call(f"fmi2Set{v.type}({v.name})",
+        """Set one variable; return the status, whatever it is (but a fatal one)."""
+        return self.call(f"{self.s.prefix}Set{v.type}({v.name})",
                          lambda: self._setter(v.type)([v.valueReference], [value]))
 
     def get_all(self, when: str) -> int:
@@ -155,11 +204,11 @@ class CheckedInstance:
         for v in self.s.vars:
             by_type.setdefault(v.type, []).append(v)
         for typ, vs in by_type.items():
-            if typ not in ("Real", "Integer", "Enumeration", "Boolean", "String"):
+            if table_type(typ) not in ("Real", "Integer", "Boolean", "String"):
                 continue
             vrs = [v.valueReference for v in vs]
             getter = self._getter(typ)
-            self.must(f"fmi2Get{typ} of {len(vrs)} variable(s) {when}",
+            self.must(f"{self.s.prefix}Get{typ} of {len(vrs)} variable(s) {when}",
                       lambda g=getter, r=vrs: g(r))
         return len(self.s.vars)
 
@@ -169,8 +218,9 @@ class CheckedInstance:
         if not vs:
             return []
         values: list[float] = []
-        self.must(f"fmi2GetReal(outputs) {when}",
-                  lambda: values.extend(self.slave.getReal([v.valueReference for v in vs])))
+        what = "GetFloat64" if self.s.fmi == 3 else "GetReal"
+        self.must(f"{self.s.prefix}{what}(outputs) {when}",
+                  lambda: values.extend(self.get_reals([v.valueReference for v in vs])))
         for v, x in zip(vs, values, strict=True):
             if not math.isfinite(x):
                 raise CheckFailed(f"output {v.name} = {x!r} {when}")
@@ -180,13 +230,18 @@ class CheckedInstance:
     def initialize(self) -> None:
         """Set up, set every parameter and input, get every variable, exit initialization."""
         s = self.s
-        self.must("fmi2SetupExperiment", lambda: self.slave.setupExperiment(startTime=s.t0))
+        if s.fmi == 2:
+            self.must("fmi2SetupExperiment", lambda: self.slave.setupExperiment(startTime=s.t0))
+            enter = self.slave.enterInitializationMode
+        else:  # FMI 3.0: the experiment's start comes with initialization mode
+            def enter():
+                return self.slave.enterInitializationMode(startTime=s.t0)
         self.set_vars(s.parameters)  # instantiated: initial exact/approx parameters
-        self.must("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
+        self.must(f"{s.prefix}EnterInitializationMode", enter)
         self.set_vars(s.parameters)
         self.set_vars(s.inputs)
         self.get_all("in initialization mode")
-        self.must("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
+        self.must(f"{s.prefix}ExitInitializationMode", self.slave.exitInitializationMode)
         self.time = s.t0
 
     def input_values(self, t: float, amplitude: float) -> list:
@@ -202,9 +257,8 @@ class CheckedInstance:
 
     def step(self, h: float) -> None:
         t = self.time
-        self.must(f"fmi2DoStep(t = {t:.6g}, h = {h:.6g})",
-                  lambda: self.slave.doStep(currentCommunicationPoint=t,
-                                            communicationStepSize=h))
+        self.must(f"{self.s.prefix}DoStep(t = {t:.6g}, h = {h:.6g})",
+                  lambda: self.do_step(t, h))
         self.time = t + h
 
     def run(self, amplitude: float, steps: Sequence[float] | None = None) -> list[list[float]]:
@@ -214,10 +268,10 @@ class CheckedInstance:
             if self.s.real_inputs:
                 self.set_vars(self.s.real_inputs, self.input_values(self.time, amplitude))
             self.step(h)
-            rows.append(self.outputs(f"after fmi2DoStep to t = {self.time:.6g}"))
+            rows.append(self.outputs(f"after {self.s.prefix}DoStep to t = {self.time:.6g}"))
         return rows
 
     def free(self) -> None:
-        """Terminate and free (fmi2Fatal from terminate is reported, the rest ignored)."""
+        """Terminate and free (a fatal status from terminate is reported, the rest ignored)."""
         if self.fmu.free() == FATAL:
-            raise FatalStatus("fmi2Terminate returned fmi2Fatal")
+            raise FatalStatus(f"{self.s.prefix}Terminate returned {self.status_name(FATAL)}")

@@ -26,6 +26,11 @@ __all__ = ["Description", "STATIC_CHECKS", "StaticCheck", "read_description",
            "run_static_checks", "shorten", "summarise_problems"]
 
 _FMI2_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+#: FMI 3.0's variable elements (children of ModelVariables, named after their type).
+_FMI3_TYPES = ("Float32", "Float64", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+               "Int64", "UInt64", "Boolean", "String", "Binary", "Enumeration", "Clock")
+#: What ModelStructure calls a section in FMI 2.0 -> its elements' tag in FMI 3.0.
+_SECTIONS_3 = {"Outputs": "Output", "InitialUnknowns": "InitialUnknown"}
 
 
 @dataclass
@@ -68,27 +73,77 @@ class Description:
     variables: list[Variable]
 
     @cached_property
+    def fmi(self) -> int:
+        """The standard: 3 for an ``fmiVersion`` of 3.x, else 2."""
+        return 3 if str(self.root.get("fmiVersion", "")).startswith("3") else 2
+
+    @cached_property
     def by_index(self) -> dict[int, Variable]:
         return {v.index: v for v in self.variables}
+
+    @cached_property
+    def by_vr(self) -> dict[int, Variable]:
+        return {v.vr: v for v in self.variables if v.vr is not None}
+
+    @property
+    def ref_attribute(self) -> str:
+        """How ``ModelStructure`` names a variable: its ``index`` (FMI 2.0) or its
+        ``valueReference`` (FMI 3.0)."""
+        return "valueReference" if self.fmi == 3 else "index"
+
+    def variable_of(self, token: str | None) -> Variable | None:
+        """The variable a ``ModelStructure`` reference names (None: no such one)."""
+        if not token or not token.isdigit():
+            return None
+        return (self.by_vr if self.fmi == 3 else self.by_index).get(int(token))
 
     @cached_property
     def outputs(self) -> list[Variable]:
         return [v for v in self.variables if v.causality == "output"]
 
     def unknowns(self, section: str) -> list[ET.Element]:
-        """The ``Unknown`` elements of ``ModelStructure/<section>``."""
+        """The ``Unknown`` elements of ``ModelStructure/<section>`` (FMI 3.0: its
+        ``Output`` or ``InitialUnknown`` elements)."""
+        if self.fmi == 3:
+            return self.root.findall(f"ModelStructure/{_SECTIONS_3[section]}")
         node = self.root.find(f"ModelStructure/{section}")
         return [] if node is None else node.findall("Unknown")
 
     def indices(self, section: str) -> list[int]:
-        """The numeric ``index`` attributes of a ``ModelStructure`` section."""
-        return [int(i) for i in (u.get("index") for u in self.unknowns(section))
-                if i and i.isdigit()]
+        """The positions (1-based, in ModelVariables) of the variables a ``ModelStructure``
+        section lists (an unknown reference is left out)."""
+        found = (self.variable_of(u.get(self.ref_attribute)) for u in self.unknowns(section))
+        return [v.index for v in found if v is not None]
+
+
+def _parse_variables3(mv: ET.Element | None) -> list[Variable]:
+    out = []
+    for i, var in enumerate((c for c in (mv if mv is not None else ()) if c.tag in _FMI3_TYPES),
+                            start=1):
+        vr = var.get("valueReference")
+        deriv = var.get("derivative")
+        start = var.get("start")
+        if start is None and var.find("Start") is not None:
+            start = var.find("Start").get("value")
+        out.append(Variable(
+            index=i, name=var.get("name", f"#{i}"),
+            vr=int(vr) if vr is not None and vr.strip().isdigit() else None,
+            type=var.tag,
+            causality=var.get("causality", "local"),
+            variability=var.get("variability", "continuous" if var.tag.startswith("Float")
+                                else "discrete"),
+            initial=var.get("initial"), start=start, unit=var.get("unit"),
+            display_unit=var.get("displayUnit"), declared_type=var.get("declaredType"),
+            derivative=int(deriv) if deriv and deriv.isdigit() else None,
+        ))
+    return out
 
 
 def _parse_variables(root: ET.Element) -> list[Variable]:
     out = []
     mv = root.find("ModelVariables")
+    if str(root.get("fmiVersion", "")).startswith("3"):
+        return _parse_variables3(mv)
     for i, sv in enumerate(mv.findall("ScalarVariable") if mv is not None else (), start=1):
         typ = next((c for c in sv if c.tag in _FMI2_TYPES), None)
         vr = sv.get("valueReference")
@@ -154,14 +209,15 @@ def summarise_problems(problems: list[str], limit: int = 3) -> str:
 def _binary_name(d: Description) -> str:
     cs = d.root.find("CoSimulation")
     ident = cs.get("modelIdentifier") if cs is not None else None
-    return f"binaries/{fmpy.platform}/{ident}{fmpy.sharedLibraryExtension}"
+    platform = fmpy.platform_tuple if d.fmi == 3 else fmpy.platform
+    return f"binaries/{platform}/{ident}{fmpy.sharedLibraryExtension}"
 
 
 def model_description_problems(d: Description) -> list[str]:
-    """FMI 2.0, co-simulation, a binary for this platform in the archive."""
+    """FMI 2.0 or 3.0, co-simulation, a binary for this platform in the archive."""
     problems = []
-    if d.root.get("fmiVersion") != "2.0":
-        problems.append(f"fmiVersion={d.root.get('fmiVersion')!r} (need 2.0)")
+    if d.root.get("fmiVersion") not in ("2.0", "3.0"):
+        problems.append(f"fmiVersion={d.root.get('fmiVersion')!r} (need 2.0 or 3.0)")
     if d.root.find("CoSimulation") is None:
         problems.append("no CoSimulation element (not a co-simulation FMU)")
     elif not d.fmu.is_dir():
@@ -173,7 +229,9 @@ def model_description_problems(d: Description) -> list[str]:
 
 def _model_description_summary(d: Description) -> str:
     ident = d.root.find("CoSimulation").get("modelIdentifier")
-    return f"FMI 2.0 co-simulation, modelIdentifier {ident}, {fmpy.platform} binary present"
+    platform = fmpy.platform_tuple if d.fmi == 3 else fmpy.platform
+    return (f"FMI {d.fmi}.0 co-simulation, modelIdentifier {ident}, {platform} binary "
+            "present")
 
 
 def fmpy_validation_problems(d: Description) -> list[str]:
@@ -185,13 +243,13 @@ def fmpy_validation_problems(d: Description) -> list[str]:
 
 def output_problems(d: Description) -> list[str]:
     """Every output exactly once in ``ModelStructure/Outputs``, and nothing else."""
-    listed = [u.get("index") for u in d.unknowns("Outputs")]
+    listed = [u.get(d.ref_attribute) for u in d.unknowns("Outputs")]
     idx = d.indices("Outputs")
     by_index = d.by_index
     problems = []
-    bad = [i for i in listed if not (i and i.isdigit() and int(i) in by_index)]
+    bad = [str(i) for i in listed if d.variable_of(i) is None]
     if bad:
-        problems.append(f"Outputs lists unknown index(es) {shorten(map(str, bad))}")
+        problems.append(f"Outputs lists unknown {d.ref_attribute}(s) {shorten(bad)}")
     missing = [v.name for v in d.outputs if v.index not in idx]
     if missing:
         problems.append(f"output(s) missing from Outputs: {shorten(missing)}")
@@ -216,9 +274,10 @@ def initial_unknown_problems(d: Description) -> list[str]:
     if missing:
         problems.append(f"output(s) neither in InitialUnknowns nor initial=\"exact\": "
                         f"{shorten(missing)}")
-    bad = [str(i) for i in listed if i not in d.by_index]
+    bad = [str(t) for t in (u.get(d.ref_attribute) for u in d.unknowns("InitialUnknowns"))
+           if d.variable_of(t) is None]
     if bad:
-        problems.append(f"InitialUnknowns lists unknown index(es) {shorten(bad)}")
+        problems.append(f"InitialUnknowns lists unknown {d.ref_attribute}(s) {shorten(bad)}")
     return problems
 
 
@@ -226,8 +285,7 @@ def _declared_dependencies(d: Description) -> Iterator[tuple[str, Variable, ET.E
     """``(section, owner, unknown)`` for every unknown with a ``dependencies`` list."""
     for section in ("Outputs", "InitialUnknowns"):
         for unknown in d.unknowns(section):
-            index = unknown.get("index", "")
-            owner = d.by_index.get(int(index)) if index.isdigit() else None
+            owner = d.variable_of(unknown.get(d.ref_attribute, ""))
             # an unknown index is the other checks' finding; no attribute: "all knowns"
             if owner is not None and unknown.get("dependencies") is not None:
                 yield section, owner, unknown
@@ -235,7 +293,9 @@ def _declared_dependencies(d: Description) -> Iterator[tuple[str, Variable, ET.E
 
 def dependency_problems(d: Description) -> list[str]:
     """Outputs depend on inputs or states only; initial unknowns on what is known then."""
-    states = {v.derivative for v in d.variables if v.derivative is not None}
+    # a derivative names its state by index (FMI 2.0) or by value reference (FMI 3.0)
+    states = {s.index for s in (d.variable_of(str(v.derivative)) for v in d.variables
+                                if v.derivative is not None) if s is not None}
     problems = []
     for section, owner, unknown in _declared_dependencies(d):
         tokens = unknown.get("dependencies").split()
@@ -244,9 +304,10 @@ def dependency_problems(d: Description) -> list[str]:
             problems.append(f"{section}/{owner.name}: {len(tokens)} dependencies but "
                             f"{len(kinds.split())} dependenciesKind")
         for token in tokens:
-            dep = d.by_index.get(int(token)) if token.isdigit() else None
+            dep = d.variable_of(token)
             if dep is None:
-                problems.append(f"{section}/{owner.name} depends on unknown index {token}")
+                problems.append(f"{section}/{owner.name} depends on unknown "
+                                f"{d.ref_attribute} {token}")
             elif dep.index == owner.index:
                 problems.append(f"{section}/{owner.name} depends on itself")
             elif section == "Outputs":
@@ -270,6 +331,9 @@ def _units(d: Description) -> tuple[dict[str, set[str]], dict[str, tuple[str | N
     units = {u.get("name", ""): {du.get("name", "") for du in u.findall("DisplayUnit")}
              for u in d.root.findall("UnitDefinitions/Unit")}
     types = {}
+    if d.fmi == 3:  # <Float64Type name= unit= .../>: the type is the element
+        for typ in d.root.findall("TypeDefinitions/*"):
+            types[typ.get("name", "")] = (typ.get("unit"), typ.get("displayUnit"))
     for simple_type in d.root.findall("TypeDefinitions/SimpleType"):
         typ = next(iter(simple_type), None)
         if typ is not None:
@@ -309,7 +373,8 @@ def _value_reference_groups(d: Description) -> dict[tuple[str, int], list[Variab
     groups: dict[tuple[str, int], list[Variable]] = {}
     for v in d.variables:
         if v.vr is not None:
-            base = "Integer" if v.type == "Enumeration" else v.type
+            # FMI 2.0: unique per base type; FMI 3.0: unique in the FMU
+            base = "" if d.fmi == 3 else "Integer" if v.type == "Enumeration" else v.type
             groups.setdefault((base, v.vr), []).append(v)
     return groups
 
