@@ -39,7 +39,7 @@ def check(fmus: tuple[str, ...], as_json: bool, ref_dir: Path | None, cycles: in
     chosen: dict[str, Path] = {}
     for item in fmus or tuple(FMU_SPECS):
         if item in FMU_SPECS:
-            chosen[item] = cached_fmu(item, fmi=int(fmi))
+            chosen[item] = cached_fmu(item) if fmi == "2" else cached_fmu(item, fmi=3)
         elif Path(item).is_file():
             chosen[item] = Path(item)
         else:

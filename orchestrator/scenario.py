@@ -377,7 +377,7 @@ def fmu_paths(keys: Sequence[str], cache: dict[str, Path] | None = None,
     try:
         for key in keys:
             if entry[key] not in cache:
-                cache[entry[key]] = cached_fmu(key, fmi=fmi)
+                cache[entry[key]] = cached_fmu(key) if fmi == 2 else cached_fmu(key, fmi=fmi)
     except RuntimeError as exc:  # no C compiler, a failed build
         raise UnusableEnvironmentError(str(exc)) from None
     except OSError as exc:

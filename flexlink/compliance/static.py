@@ -86,6 +86,12 @@ class Description:
         return {v.vr: v for v in self.variables if v.vr is not None}
 
     @property
+    def refs_text(self) -> str:
+        """What the references are called in a message: ``index(es)`` or ``value
+        reference(s)``."""
+        return "valueReference(s)" if self.fmi == 3 else "index(es)"
+
+    @property
     def ref_attribute(self) -> str:
         """How ``ModelStructure`` names a variable: its ``index`` (FMI 2.0) or its
         ``valueReference`` (FMI 3.0)."""
@@ -249,7 +255,7 @@ def output_problems(d: Description) -> list[str]:
     problems = []
     bad = [str(i) for i in listed if d.variable_of(i) is None]
     if bad:
-        problems.append(f"Outputs lists unknown {d.ref_attribute}(s) {shorten(bad)}")
+        problems.append(f"Outputs lists unknown {d.refs_text} {shorten(bad)}")
     missing = [v.name for v in d.outputs if v.index not in idx]
     if missing:
         problems.append(f"output(s) missing from Outputs: {shorten(missing)}")
@@ -277,7 +283,7 @@ def initial_unknown_problems(d: Description) -> list[str]:
     bad = [str(t) for t in (u.get(d.ref_attribute) for u in d.unknowns("InitialUnknowns"))
            if d.variable_of(t) is None]
     if bad:
-        problems.append(f"InitialUnknowns lists unknown {d.ref_attribute}(s) {shorten(bad)}")
+        problems.append(f"InitialUnknowns lists unknown {d.refs_text} {shorten(bad)}")
     return problems
 
 

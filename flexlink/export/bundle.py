@@ -230,7 +230,10 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
 
     spec = copy.deepcopy(scenario)
     bind_set(spec, roles_of(spec), parameter_set)
-    paths = {k: Path(fmu_paths[k]) if fmu_paths and k in fmu_paths else cached_fmu(k, fmi=fmi)
+    def built(key: str) -> Path:
+        return cached_fmu(key) if fmi == 2 else cached_fmu(key, fmi=fmi)
+
+    paths = {k: Path(fmu_paths[k]) if fmu_paths and k in fmu_paths else built(k)
              for k in FMU_SPECS}
     models = {k: read_model_description(str(p)).coSimulation.modelIdentifier
               for k, p in paths.items()}
