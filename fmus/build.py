@@ -65,7 +65,7 @@ _FMUS_DIR = Path(__file__).resolve().parent
 #: The builder's own sources: they decide an FMU's bytes as much as the vendored ones.
 _BUILDER_SOURCES = tuple(_FMUS_DIR / f for f in
                          ("build.py", "native.py", "vendoring.py", "reproducible_zip.py",
-                          "status_shim.c"))
+                          "status_shim.c", "shim_python.h"))
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,8 @@ __all__ = ["SHIM_SOURCE", "SHIM3_SOURCE", "C_LIBRARIES", "LIBRARY_CFLAGS", "PYTH
 SHIM_SOURCE = Path(__file__).resolve().parent / "status_shim.c"
 #: The FMI 3.0 FMUs' binary, in front of pythonfmu3's runtime.
 SHIM3_SOURCE = Path(__file__).resolve().parent / "status_shim3.c"
+#: What both shims do with Python (finding it, the fast path), included by each.
+SHIM_COMMON = Path(__file__).resolve().parent / "shim_python.h"
 
 
 def compile_shim(workdir: Path, source: Path = SHIM_SOURCE) -> bytes:
@@ -38,7 +40,7 @@ def compile_shim(workdir: Path, source: Path = SHIM_SOURCE) -> bytes:
     headers = Path(fmpy.__file__).parent / "c-code"
     out = workdir / f"{source.stem}.so"
     cmd = [
-        "cc", "-shared", "-fPIC", "-O2", "-Wall", "-I", str(headers),
+        "cc", "-shared", "-fPIC", "-O2", "-Wall", "-I", str(headers), "-I", str(source.parent),
         "-o", str(out), str(source), "-ldl", "-pthread",
     ]
     try:

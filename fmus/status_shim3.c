@@ -14,9 +14,13 @@
  * and configuration modes, clocks, the other variable types, derivatives,
  * serialized states).
  *
- * Not (yet) here, unlike the FMI 2.0 shim: the fast path of the per-step calls,
- * and loading libpython in a host that is not a Python process (the FMU runs in
- * Python hosts: fmpy, flexlink's master).
+ * As the FMI 2.0 shim (shim_python.h, shared by both): in a host that is not a
+ * Python process fmi3InstantiateCoSimulation loads the libpython the FMU records
+ * (FLEXLINK_LIBPYTHON overrides it) with the recorded site-packages on the path;
+ * and the per-step calls take the fast path: fmi3SetFloat64 of finite values into
+ * Float64 inputs is held here in step mode and handed over with the next call that
+ * reaches Python, fmi3GetFloat64 and fmi3DoStep call the slave's guarded methods
+ * directly (FLEXLINK_FMU_FAST_PATH=0 turns it off).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -27,6 +31,14 @@
 #include "fmi3Functions.h"
 
 #define INNER_SUFFIX "_pythonfmu3.so"
+/* What a host may set to choose the Python (flexlink.export.host). */
+#define LIBPYTHON_VARIABLE "FLEXLINK_LIBPYTHON"
+#define HOST_ENVIRONMENT \
+    LIBPYTHON_VARIABLE "=<python-prefix>/lib/libpython3.<minor>.so.1.0 and " \
+    "PYTHONPATH=<site-packages holding numpy, scipy and pythonfmu3>; " \
+    "`flexlink export --host-env` prints both lines for the machine it runs on"
+/* Beside the FMU's other resources: the Python it was built with (flexlink.fmus.native). */
+#define PYTHON_RECORD "flexlink-python.txt"
 
 typedef struct {
     fmi3Instance inner;
@@ -34,6 +46,9 @@ typedef struct {
     fmi3LogMessageCallback user_log;
     int user_logging;
     int error_logged;
+    int module_missing; /* the runtime reported a failed Python import */
+    char* name;
+    struct FastPath* fast; /* NULL: every call goes through pythonfmu3's runtime */
 } Shim;
 
 static void* inner_lib = NULL;
@@ -51,6 +66,26 @@ static char load_error[1024] = "";
 
 #define DECLARE(name) static name##TYPE* inner_##name = NULL;
 FORWARDED(DECLARE)
+
+static void forget_kept_states(void);
+
+/* As in status_shim.c: pythonfmu3's runtime has the same library destructor
+ * (finalizePythonInterpreter) as pythonfmu's, reset from an exit handler
+ * registered after the runtime's own so that nothing is released twice. */
+static void reset_python_state(void) {
+    if (!inner_lib) return;
+    forget_kept_states();
+    void (*reset)(void) = (void (*)(void))dlsym(inner_lib, "finalizePythonInterpreter");
+    if (reset) reset();
+}
+
+__attribute__((destructor)) static void release_inner(void) {
+    if (inner_lib) {
+        reset_python_state();
+        dlclose(inner_lib);
+        inner_lib = NULL;
+    }
+}
 
 static int load_failed(const char* why) {
     snprintf(load_error, sizeof(load_error), "%s", why ? why : "unknown error");
@@ -74,6 +109,7 @@ static int load_inner(void) {
     if (!inner_##name) { load_failed(dlerror()); dlclose(lib); return 0; }
     FORWARDED(LOAD)
     inner_lib = lib;
+    atexit(reset_python_state);
     return 1;
 }
 
@@ -81,6 +117,8 @@ static void shim_log(fmi3InstanceEnvironment env, fmi3Status status, fmi3String 
                      fmi3String message) {
     Shim* s = (Shim*)env;
     if (status >= fmi3Error) s->error_logged = 1;
+    if (message && (strstr(message, "ModuleNotFoundError") || strstr(message, "No module named")))
+        s->module_missing = 1;
     if (s->user_log && (s->user_logging || status >= fmi3Warning))
         s->user_log(s->user_env, status, category, message);
 }
@@ -91,6 +129,15 @@ static fmi3Status settle(Shim* s, fmi3Status status) {
     s->error_logged = 0;
     return status;
 }
+
+/* shim_python.h's way of logging. */
+static void shim_say(Shim* s, int status, const char* category, const char* text) {
+    shim_log((fmi3InstanceEnvironment)s, (fmi3Status)status, category, text);
+}
+
+#define SHIM_GET_CALL "fmi3GetFloat64"
+#define SHIM_STEP_CALL "fmi3DoStep"
+#include "shim_python.h"
 
 /* A call these FMUs do not offer: fmi3Error, said through the host's logger. */
 static fmi3Status refuse(fmi3Instance instance, const char* call, const char* why) {
@@ -111,30 +158,57 @@ fmi3Instance fmi3InstantiateCoSimulation(
     fmi3Boolean loggingOn, fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
     const fmi3ValueReference required[], size_t nRequired, fmi3InstanceEnvironment env,
     fmi3LogMessageCallback logMessage, fmi3IntermediateUpdateCallback intermediateUpdate) {
+    char text[sizeof(path_note) + sizeof(python_error) + 1024];
+#define HOST_LOG(...) do { \
+        if (logMessage) { \
+            snprintf(text, sizeof(text), __VA_ARGS__); \
+            logMessage(env, fmi3Fatal, "logStatusFatal", text); \
+        } \
+    } while (0)
+    /* Until Python runs: one start at a time (see status_shim.c). */
+    int starting = !python_running();
+    if (starting) pthread_mutex_lock(&start_lock);
+    if (!load_python(resources)) {
+        if (starting) pthread_mutex_unlock(&start_lock);
+        HOST_LOG("this FMU runs Python code and no libpython is loaded in this process; "
+                 "none could be loaded: %s. Set %s", python_error, HOST_ENVIRONMENT);
+        return NULL;
+    }
     if (!load_inner()) {
-        if (logMessage) {
-            char text[1200];
-            snprintf(text, sizeof(text), "cannot load the pythonfmu3 runtime next to this "
-                     "binary (%s); this FMU runs Python code: run it in a Python process "
-                     "with numpy, scipy and pythonfmu3", load_error);
-            logMessage(env, fmi3Fatal, "logStatusFatal", text);
-        }
+        if (starting) pthread_mutex_unlock(&start_lock);
+        HOST_LOG("cannot load the pythonfmu3 runtime next to this binary (%s); this FMU runs "
+                 "Python code: set %s", load_error, HOST_ENVIRONMENT);
         return NULL;
     }
     Shim* s = (Shim*)calloc(1, sizeof(Shim));
-    if (!s) return NULL;
+    if (!s) {
+        if (starting) pthread_mutex_unlock(&start_lock);
+        return NULL;
+    }
     s->user_env = env;
     s->user_log = logMessage;
     s->user_logging = loggingOn;
+    if (starting) add_recorded_path(resources);
     /* Logging stays on inside so that error messages always reach the shim. */
     s->inner = inner_fmi3InstantiateCoSimulation(
         name, token, resources, visible, fmi3True, eventModeUsed, earlyReturnAllowed,
         required, nRequired, (fmi3InstanceEnvironment)s, shim_log, intermediateUpdate);
+    if (starting) {
+        restore_path();
+        pthread_mutex_unlock(&start_lock);
+    }
     if (!s->inner) {
+        if (s->module_missing)
+            HOST_LOG("a Python module this FMU needs is missing in the host's Python (numpy, "
+                     "scipy and pythonfmu3 must be importable%s%s): set %s",
+                     path_note[0] ? "; " : "", path_note, HOST_ENVIRONMENT);
         free(s);
         return NULL;
     }
+#undef HOST_LOG
     s->error_logged = 0;
+    s->name = strdup(name ? name : "");
+    attach(s);
     return s;
 }
 
@@ -161,12 +235,26 @@ fmi3Instance fmi3InstantiateScheduledExecution(
 void fmi3FreeInstance(fmi3Instance instance) {
     Shim* s = (Shim*)instance;
     if (!s) return;
+    detach(s);
     inner_fmi3FreeInstance(s->inner);
+    free(s->name);
     free(s);
 }
 
 #define S ((Shim*)instance)
-#define FORWARD(call) return settle(S, call)
+/* Through pythonfmu3's runtime, once the held input values are handed over. */
+#define FORWARD(call) do { \
+        fmi3Status held_ = (fmi3Status)flush_held(S); \
+        if (held_ >= fmi3Error) return held_; \
+        fmi3Status status_ = settle(S, call); \
+        if (S->fast && status_ >= fmi3Error) S->fast->holding = 0; \
+        return status_; \
+    } while (0)
+/* The same, for calls after which inputs may no longer be held here. */
+#define FORWARD_AND_STOP_HOLDING(call) do { \
+        if (S->fast) S->fast->holding = 0; \
+        FORWARD(call); \
+    } while (0)
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean on, size_t n,
                                const fmi3String categories[]) {
@@ -178,21 +266,42 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean on, size_t n,
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined,
                                        fmi3Float64 tolerance, fmi3Float64 startTime,
                                        fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
-    FORWARD(inner_fmi3EnterInitializationMode(S->inner, toleranceDefined, tolerance, startTime,
-                                              stopTimeDefined, stopTime));
+    FORWARD_AND_STOP_HOLDING(inner_fmi3EnterInitializationMode(
+        S->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime));
 }
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
-    FORWARD(inner_fmi3ExitInitializationMode(S->inner));
+    fmi3Status status = (fmi3Status)flush_held(S);
+    if (status >= fmi3Error) return status;
+    status = settle(S, inner_fmi3ExitInitializationMode(S->inner));
+    if (S->fast) S->fast->holding = status == fmi3OK;
+    return status;
 }
-fmi3Status fmi3Terminate(fmi3Instance instance) { FORWARD(inner_fmi3Terminate(S->inner)); }
-fmi3Status fmi3Reset(fmi3Instance instance) { FORWARD(inner_fmi3Reset(S->inner)); }
+fmi3Status fmi3Terminate(fmi3Instance instance) {
+    FORWARD_AND_STOP_HOLDING(inner_fmi3Terminate(S->inner));
+}
+fmi3Status fmi3Reset(fmi3Instance instance) {
+    if (S->fast) {
+        S->fast->holding = 0;
+        S->fast->n_held = 0; /* a reset forgets them anyway */
+    }
+    fmi3Status status = settle(S, inner_fmi3Reset(S->inner));
+    if (S->fast) attach(S); /* pythonfmu3's runtime answers fmi3Reset with a new slave */
+    return status;
+}
 fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 t, fmi3Float64 h, fmi3Boolean noSet,
                       fmi3Boolean* eventHandlingNeeded, fmi3Boolean* terminateSimulation,
                       fmi3Boolean* earlyReturn, fmi3Float64* lastSuccessfulTime) {
-    /* pythonfmu3 leaves these unset when the step ends as asked */
+    /* no event mode, no early return: the step ends where it was asked to, or fails */
     if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
     if (terminateSimulation) *terminateSimulation = fmi3False;
     if (earlyReturn) *earlyReturn = fmi3False;
+    if (S->fast) {
+        int gil = enter_python();
+        fmi3Status status = (fmi3Status)fast_step(S, t, h);
+        py.gil_release(gil);
+        if (lastSuccessfulTime) *lastSuccessfulTime = status <= fmi3Warning ? t + h : t;
+        return status;
+    }
     FORWARD(inner_fmi3DoStep(S->inner, t, h, noSet, eventHandlingNeeded, terminateSimulation,
                              earlyReturn, lastSuccessfulTime));
 }
@@ -231,7 +340,29 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean* needUpda
                           const fmi3##T values[], size_t nValues) { \
         FORWARD(inner_fmi3Set##T(S->inner, vr, nvr, values, nValues)); \
     }
-GETTER(Float64) GETTER(Int32) GETTER(Int64) GETTER(UInt64) GETTER(Boolean) GETTER(String)
+GETTER(Int32) GETTER(Int64) GETTER(UInt64) GETTER(Boolean) GETTER(String)
+
+fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
+                          fmi3Float64 values[], size_t nValues) {
+    if (S->fast && nValues == nvr && (nvr == 0 || (vr && values))) {
+        int gil = enter_python();
+        fmi3Status status = (fmi3Status)fast_get(S, vr, nvr, values);
+        py.gil_release(gil);
+        return status;
+    }
+    FORWARD(inner_fmi3GetFloat64(S->inner, vr, nvr, values, nValues));
+}
+fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
+                          const fmi3Float64 values[], size_t nValues) {
+    struct FastPath* f = S->fast;
+    if (f && nValues == nvr && can_hold(f, vr, nvr, values)) {
+        memcpy(f->held_vr + f->n_held, vr, nvr * sizeof(*vr));
+        memcpy(f->held_value + f->n_held, values, nvr * sizeof(*values));
+        f->n_held += nvr;
+        return fmi3OK;
+    }
+    FORWARD(inner_fmi3SetFloat64(S->inner, vr, nvr, values, nValues));
+}
 
 #define NO_TYPE "its variables are Float64, Int32, Boolean and String"
 #define REFUSED_TYPE(T) \
@@ -322,7 +453,7 @@ fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState* state) {
     FORWARD(inner_fmi3GetFMUState(S->inner, state));
 }
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState state) {
-    FORWARD(inner_fmi3SetFMUState(S->inner, state));
+    FORWARD_AND_STOP_HOLDING(inner_fmi3SetFMUState(S->inner, state));
 }
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState* state) {
     FORWARD(inner_fmi3FreeFMUState(S->inner, state));
