@@ -12,7 +12,8 @@ is FMI 3.0's *step mode*), the types (``Float64`` for ``Real``, ``Int32`` for
 ``Integer``), ``fmi3Error`` for a refused or failed call. pythonfmu3's runtime
 reads a failed ``fmi3DoStep`` from the status of what ``do_step`` returns; it
 answers other calls that logged an error with ``fmi3OK``, which the FMU's binary
-turns into ``fmi3Error`` (``status_shim3.c``).
+turns into ``fmi3Error`` (``status_shim3.c``, which also takes the fast path of
+:class:`~flexlink.fmus.machine.TableMachine`, as the FMI 2.0 binary does).
 
 pythonfmu3's runtime imports the entry script as a module once per process (not
 once per instance, as pythonfmu does), so nothing needs pinning;

@@ -181,8 +181,9 @@ NO_SSP_FMI3 = (
     "(`ssc:Real`, `ssc:Integer`, ...) are FMI 2.0's. SSP 2.0 adds FMI 3.0 components "
     "(`Float64`, `Int32`, ... connectors). Neither SSP host flexlink checks runs FMI 3.0 "
     "FMUs: fmpy's `simulate_ssp` (fmpy 0.3) instantiates every FMU that is not FMI 1.0 "
-    "as an FMI 2.0 one, and OSP libcosim (libcosimpy 0.0.6) ended the process on adding "
-    "an FMI 3.0 FMU. For an SSP, export the FMI 2.0 FMUs (`flexlink export`, without "
+    "as an FMI 2.0 one, and OSP libcosim (libcosimpy 0.0.6) does not load FMI 3.0 FMUs "
+    "(adding one to an execution ends the process, inside libcosim, before any call to "
+    "the FMU). For an SSP, export the FMI 2.0 FMUs (`flexlink export`, without "
     "`--fmi 3`); an FMI 3.0 host runs the loop from the tables below."
 )
 
@@ -215,11 +216,19 @@ def readme_text_fmi3(spec, models: dict[str, str], master: str, parameter_set) -
         "",
         "## What every host needs",
         "",
-        "The FMUs run Python code (`needsExecutionTool=\"true\"`): a Python process (fmpy, "
-        "flexlink) with CPython 3.11 or newer, numpy, scipy and pythonfmu3 importable. Unlike "
-        "the FMI 2.0 FMUs, these do not yet load a libpython themselves: a host that is not "
-        "a Python process gets NULL from `fmi3InstantiateCoSimulation`, with a message "
-        "(fmi3Fatal) saying so.",
+        "The FMUs run Python code (`needsExecutionTool=\"true\"`): CPython 3.11 or newer, "
+        "built with a shared libpython, with numpy and scipy importable. As the FMI 2.0 FMUs, "
+        "each records the Python that built it and loads it itself, so a host that is not a "
+        "Python process (a C/C++ or vendor tool) runs them with no environment lines on the "
+        "machine that exported them. The two lines below are optional overrides, for another "
+        "Python or another machine:",
+        "",
+        "```sh",
+        *HOST_ENVIRONMENT_TEMPLATE,
+        "```",
+        "",
+        "When no libpython can be loaded an FMU's `fmi3InstantiateCoSimulation` returns NULL "
+        "and logs (fmi3Fatal) what it tried and what to set.",
         "",
         "## The closed loop",
         "",

@@ -12,6 +12,8 @@ state, to prepare a restart from a stored FMU state).
 from __future__ import annotations
 
 import math
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -320,3 +322,124 @@ def test_fmpy_simulate_fmu_reproduces_each_fmi3_reference(exports, key):
         np.testing.assert_allclose(got[name], run.reference[name], rtol=0,
                                    atol=run.tolerance(name), err_msg=name)
         assert got[name][0] == run.reference[name][0], name
+
+
+# --------------------------------------------------------------- a C host
+_HOST3 = r"""#include <dlfcn.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include "fmi3Functions.h"
+
+static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category,
+                   fmi3String message) {
+    printf("[%d] %s\n", (int)status, message);
+}
+
+/* host BINARY TOKEN RESOURCES [INPUT_VR VALUE OUTPUT_VR STEPS] */
+int main(int argc, char** argv) {
+    void* lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    if (!lib) { printf("dlopen failed: %s\n", dlerror()); return 2; }
+#define GET(name) name##TYPE* name = (name##TYPE*)dlsym(lib, #name)
+    GET(fmi3InstantiateCoSimulation); GET(fmi3EnterInitializationMode);
+    GET(fmi3ExitInitializationMode); GET(fmi3SetFloat64); GET(fmi3GetFloat64); GET(fmi3DoStep);
+    GET(fmi3Terminate); GET(fmi3FreeInstance);
+    fmi3Instance c = fmi3InstantiateCoSimulation("host", argv[2], argv[3], fmi3False, fmi3False,
+                                                 fmi3False, fmi3False, NULL, 0, NULL, logger,
+                                                 NULL);
+    if (!c) { printf("fmi3InstantiateCoSimulation returned NULL\n"); return 1; }
+    if (argc == 8) {
+        fmi3ValueReference in = atoi(argv[4]), out = atoi(argv[6]);
+        fmi3Float64 u = atof(argv[5]), y = 0.0, last = 0.0;
+        fmi3Boolean event, terminate, early;
+        int steps = atoi(argv[7]), k, bad = 0;
+        bad |= fmi3EnterInitializationMode(c, fmi3False, 0.0, 0.0, fmi3False, 0.0);
+        bad |= fmi3ExitInitializationMode(c);
+        for (k = 0; k < steps; k++) {
+            bad |= fmi3SetFloat64(c, &in, 1, &u, 1);
+            bad |= fmi3DoStep(c, k * 1e-3, 1e-3, fmi3True, &event, &terminate, &early, &last);
+        }
+        bad |= fmi3GetFloat64(c, &out, 1, &y, 1);
+        printf("output %.17g status %d last %.6g\n", y, bad, last);
+        fmi3Terminate(c);
+    }
+    fmi3FreeInstance(c);
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def c_host3(tmp_path_factory):
+    import shutil
+    import subprocess
+
+    import fmpy
+
+    if shutil.which("cc") is None:
+        pytest.skip("needs a C compiler")
+    folder = tmp_path_factory.mktemp("c-host3")
+    (folder / "host.c").write_text(_HOST3)
+    subprocess.run(["cc", "-O1", "-I", str(Path(fmpy.__file__).parent / "c-code"), "-o",
+                    str(folder / "host"), str(folder / "host.c"), "-ldl"], check=True,
+                   capture_output=True)
+    return folder / "host"
+
+
+def _in_c_host(host, fmu, env_changes: dict, *args: str):
+    import os
+    import subprocess
+
+    from flexlink.orchestrator.archive import open_fmu
+
+    archive = open_fmu(fmu)
+    binary = Path(archive.unzipdir) / "binaries" / "x86_64-linux" / \
+        f"{archive.model_identifier}.so"
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("LD_PRELOAD", "PYTHONPATH", "FLEXLINK_LIBPYTHON")}
+    return subprocess.run([str(host), str(binary), archive.description.guid,
+                           str(Path(archive.unzipdir) / "resources") + "/", *args],
+                          env={**env, **env_changes}, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_a_c_host_runs_an_fmi3_fmu_with_no_environment_lines_as_fmpy_does(c_host3,
+                                                                          fmi3_fmus):
+    from flexlink.orchestrator.archive import open_fmu
+    from flexlink.orchestrator.fmi import open_instance
+
+    proc = _in_c_host(c_host3, fmi3_fmus["plant"], {}, "0", "50", "1", "300")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    words = proc.stdout.split()
+    theta, status = float(words[words.index("output") + 1]), int(words[words.index("status") + 1])
+    assert status == 0
+    # the same FMU in this (Python) process, through the master's FMI boundary
+    inst = open_instance("py", open_fmu(fmi3_fmus["plant"]))
+    inst.setup(0.0, 1.0)
+    inst.enter_initialization_mode()
+    inst.exit_initialization_mode()
+    write, tau = inst.writer(["tau"])
+    read, out = inst.reader(["theta"])
+    tau[0] = 50.0
+    for k in range(300):
+        write()
+        inst.step(k * 1e-3, 1e-3)
+    read()
+    inst.free()
+    assert theta == out[0] and theta > 0.01
+
+
+def test_a_c_host_without_a_usable_python_gets_null_and_what_to_set(c_host3, fmi3_fmus,
+                                                                     tmp_path):
+    import shutil
+
+    fmu = tmp_path / "FlexlinkEncoder.fmu"  # without its record of the building Python
+    with zipfile.ZipFile(fmi3_fmus["encoder"]) as zin, zipfile.ZipFile(fmu, "w") as zout:
+        for info in zin.infolist():
+            if not info.filename.endswith("flexlink-python.txt"):
+                zout.writestr(info, zin.read(info))
+    assert shutil.which("cc")
+    proc = _in_c_host(c_host3, fmu, {"FLEXLINK_LIBPYTHON": str(tmp_path / "nothing.so")})
+    assert proc.returncode == 1, proc.stdout
+    assert "returned NULL" in proc.stdout
+    assert "[4] this FMU runs Python code and no libpython is loaded" in proc.stdout
+    assert "FLEXLINK_LIBPYTHON=" in proc.stdout and "record" in proc.stdout
