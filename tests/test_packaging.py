@@ -86,6 +86,7 @@ def test_wheel_holds_every_package_and_the_shim(installed):
     packages = {str(Path(n).parent).replace("/", ".") for n in names if n.endswith("/__init__.py")}
     assert packages == _packages_in_checkout()
     assert "flexlink/fmus/status_shim.c" in names
+    assert {"flexlink/fmus/status_shim3.c", "flexlink/fmus/shim_python.h"} <= names
     assert not [n for n in names if n.startswith(("tests/", "benchmarks/"))]
 
 
@@ -115,3 +116,21 @@ def test_installed_wheel_builds_the_fmus_and_runs(installed, tmp_path, fmu_cache
     scale = np.maximum(np.abs(theirs).max(axis=0), 1e-300)
     assert np.max(np.abs(mine - theirs) / scale) <= 1e-12
     print("packaging test wall times [s]:", {k: round(v, 1) for k, v in timings.items()})
+
+
+def test_installed_wheel_builds_an_fmi3_fmu_that_fmpy_validates_and_runs(installed, tmp_path):
+    python, _, _ = installed
+    work = tmp_path / "work"
+    work.mkdir()
+    env = _clean_env(FLEXLINK_CACHE=str(tmp_path / "cache"))
+    _run([python.parent / "flexlink", "fmus", "build", "encoder", "--fmi", "3", "--out",
+          work / "fmus"], work, env)
+    fmu = work / "fmus" / "FlexlinkEncoder.fmu"
+    check = ("import sys; from fmpy import read_model_description, simulate_fmu;"
+             "from fmpy.validation import validate_fmu;"
+             "assert validate_fmu(sys.argv[1]) == [];"
+             "assert read_model_description(sys.argv[1]).fmiVersion == '3.0';"
+             "r = simulate_fmu(sys.argv[1], stop_time=0.01, output_interval=1e-3);"
+             "print(len(r))")
+    proc = _run([python, "-c", check, fmu], work, env)
+    assert proc.stdout.split()[-1] == "11"
