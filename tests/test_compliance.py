@@ -213,14 +213,17 @@ def test_a_check_leaves_nothing_in_the_temp_dir(fmu_cache, tmp_path):
 
 # ------------------------------------------------------------------ FMI 3.0
 _BROKEN_SLAVE_3 = '''
+import ctypes
 import math
 
 from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64
 
+MODE = "{mode}"
+
 
 class {name}(Fmi3Slave):
     author = "flexlink tests"
-    description = "A deliberately broken FMI 3.0 FMU (NaN after 2 ms)"
+    description = "A deliberately broken FMI 3.0 FMU ({mode})"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -233,6 +236,8 @@ class {name}(Fmi3Slave):
         self.register_variable(Float64("y", causality=Fmi3Causality.output))
 
     def do_step(self, current_time, step_size):
+        if MODE == "segv":
+            ctypes.string_at(0)  # a NULL dereference: SIGSEGV inside fmi3DoStep
         self.y = math.nan if current_time > 0.002 else 2.0 * self.u
         return True
 '''
@@ -284,13 +289,18 @@ def test_check_fails_on_an_fmi3_output_missing_from_initial_unknowns(fmi3_fmus, 
     assert report.result("structure.outputs").status == "pass"
 
 
-def test_check_fails_on_an_fmi3_model_that_returns_nan(tmp_path):
+@pytest.mark.parametrize(("mode", "name", "said"), [
+    ("nan", "ReturnsNaN3", "output y = nan"),
+    ("segv", "CrashesInDoStep3", "SIGSEGV"),
+])
+def test_check_fails_on_a_broken_fmi3_model_naming_the_check(tmp_path, mode, name, said):
     from pythonfmu3.builder import FmuBuilder
 
-    script = tmp_path / "ReturnsNaN3.py"
-    script.write_text(_BROKEN_SLAVE_3.format(name="ReturnsNaN3"))
+    script = tmp_path / f"{name}.py"
+    script.write_text(_BROKEN_SLAVE_3.format(mode=mode, name=name))
     fmu = Path(FmuBuilder.build_FMU(script, dest=tmp_path / "out"))
-    report = check_fmu(fmu, checks=["model-description", "lifecycle"])
+    report = check_fmu(fmu, checks=["model-description", "lifecycle", "reset"])
     assert report.result("model-description").status == "pass"
-    result = report.result("lifecycle")
-    assert result.status == "fail" and "output y = nan" in result.detail
+    for check in ("lifecycle", "reset"):  # every check runs, whatever failed before
+        result = report.result(check)
+        assert result.status == "fail" and said in result.detail, result.detail
