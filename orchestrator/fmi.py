@@ -4,13 +4,15 @@ Every FMI call of the master goes through :class:`FmuInstance`, and every status
 it gets back goes through :meth:`FmuInstance.check`, the one place that turns a
 failed status into :class:`~flexlink.orchestrator.errors.FmuCallError` with the
 instance name, the time, the call and what the FMU logged (fmpy's ``_call`` is
-the model). The life-cycle calls go through fmpy's ``FMU2Slave``; the per-step
-calls (:meth:`FmuInstance.reader`, :meth:`FmuInstance.writer`,
-:meth:`FmuInstance.step`) call the FMI functions of the library fmpy loaded
-directly, with their arguments converted once into ctypes objects, and check the
-status themselves. They keep the GIL over the call (``ctypes.PyDLL``): the master
-calls one FMU at a time, and a Python FMU takes the GIL back at once, so
-releasing it costs about 0.9 us a call for nothing.
+the model). The life-cycle calls go through fmpy's ``FMU2Slave`` (an FMI 3.0 FMU:
+``FMU3Slave``, in :class:`FmuInstance3`; :func:`open_instance` picks the class from
+the model description, so a system may mix both); the per-step calls
+(:meth:`FmuInstance.reader`, :meth:`FmuInstance.writer`, :meth:`FmuInstance.step`)
+call the FMI functions of the library fmpy loaded directly, with their arguments
+converted once into ctypes objects, and check the status themselves. They keep the
+GIL over the call (``ctypes.PyDLL``): the master calls one FMU at a time, and a
+Python FMU takes the GIL back at once, so releasing it costs about 0.9 us a call for
+nothing.
 """
 
 from __future__ import annotations

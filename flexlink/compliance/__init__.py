@@ -1,6 +1,7 @@
-"""A compliance suite for FMI 2.0 co-simulation FMUs (``flexlink fmus check``).
+"""A compliance suite for FMI 2.0 and 3.0 co-simulation FMUs (``flexlink fmus check``).
 
-It checks any FMI 2.0 co-simulation FMU, flexlink's by default, in two parts:
+It checks any FMI 2.0 or 3.0 co-simulation FMU, flexlink's by default, in two parts
+(an FMI 3.0 FMU with FMI 3.0's calls and names: ``fmi3DoStep``, ``fmi3Error``, ...):
 
 * **static** (the archive and its ``modelDescription.xml``, read in this process,
   no FMU code loaded): fmpy's validation, the ``ModelStructure`` (every output in
