@@ -143,10 +143,11 @@ def _installed_folder(name: str) -> str | None:
         folder = Path(entry or os.curdir)
         if not (folder / name).is_dir():
             continue
-        with contextlib.suppress(OSError):
+        # the iterator closed on leaving (an unclosed one warns when any() stops early)
+        with contextlib.suppress(OSError), os.scandir(folder) as children:
             if any(child.name.startswith(f"{name}-")
                    and child.name.endswith((".dist-info", ".egg-info"))
-                   for child in os.scandir(folder)):
+                   for child in children):
                 return str(folder.resolve())
     return None
 
