@@ -54,6 +54,8 @@ class PointTask:
         (a worker refuses to run other FMUs).
     points, columns : int
         Communication points and result columns (sizes of a kept run).
+    fmi : int
+        The FMI standard of flexlink's FMUs (2 or 3): the worker builds or finds those.
     """
 
     index: int
@@ -63,6 +65,7 @@ class PointTask:
     digests: dict[str, str]
     points: int
     columns: int
+    fmi: int = 2
 
 
 @dataclass
@@ -164,7 +167,7 @@ def plan_sweep(spec: SweepSpec, stop: StopRequest | None = None,
         keys = sorted({i.fmu for i in system.instances.values()})
         tasks.append(PointTask(index, dict(values), system, options.master,
                                {k: sim.archives[k].digest for k in keys},
-                               len(sim.grid), len(sim.columns)))
+                               len(sim.grid), len(sim.columns), options.fmi))
     if by_problem:
         raise ConfigError([concerned.where(problem, count)
                            for problem, concerned in by_problem.items()])

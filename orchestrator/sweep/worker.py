@@ -104,7 +104,7 @@ def run_point(task: PointTask, keep_run: bool = False, reuse: bool = True) -> Po
 
     try:
         keys = sorted(task.digests)
-        paths = fmu_paths(keys, _PATHS)
+        paths = fmu_paths(keys, _PATHS, task.fmi)
         sim = CoSimulation(task.spec, paths, schedule_named(task.master),
                            validators=parameter_validators(keys))
         differ = [k for k in keys if sim.archives[k].digest != task.digests[k]]

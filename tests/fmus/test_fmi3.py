@@ -443,3 +443,14 @@ def test_a_c_host_without_a_usable_python_gets_null_and_what_to_set(c_host3, fmi
     assert "returned NULL" in proc.stdout
     assert "[4] this FMU runs Python code and no libpython is loaded" in proc.stdout
     assert "FLEXLINK_LIBPYTHON=" in proc.stdout and "record" in proc.stdout
+
+
+def test_a_sweep_of_fmi3_fmus_gives_the_rows_of_the_fmi2_sweep(fmu_cache, monkeypatch):
+    monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
+    grid = {"controller": ["csmc", "fsmc"]}
+    rows = {fmi: flexlink.sweep(grid, stop=0.2, workers=1, fmi=fmi) for fmi in (2, 3)}
+    assert list(rows[3]["status"]) == ["complete", "complete"]
+    timing = {"startup_time", "loop_time", "wall_time", "worker"}
+    same = [c for c in rows[2].columns if c not in timing]
+    assert "settling_time" in same or "max_abs_tip_deflection" in same
+    assert rows[3][same].equals(rows[2][same])
