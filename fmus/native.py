@@ -22,29 +22,34 @@ from pathlib import Path
 
 from .plant.kernel import KERNEL_SOURCE, LIBRARY_NAME
 
-__all__ = ["SHIM_SOURCE", "C_LIBRARIES", "LIBRARY_CFLAGS", "PYTHON_RECORD", "compile_shim",
-           "compile_library", "cached_plant_kernel", "default_cache_dir", "shared_libpython",
-           "python_folders", "python_record"]
+__all__ = ["SHIM_SOURCE", "SHIM3_SOURCE", "C_LIBRARIES", "LIBRARY_CFLAGS", "PYTHON_RECORD",
+           "compile_shim", "compile_library", "cached_plant_kernel", "default_cache_dir",
+           "shared_libpython", "python_folders", "python_record"]
 
 SHIM_SOURCE = Path(__file__).resolve().parent / "status_shim.c"
+#: The FMI 3.0 FMUs' binary, in front of pythonfmu3's runtime.
+SHIM3_SOURCE = Path(__file__).resolve().parent / "status_shim3.c"
+#: What both shims do with Python (finding it, the fast path), included by each.
+SHIM_COMMON = Path(__file__).resolve().parent / "shim_python.h"
 
 
-def compile_shim(workdir: Path) -> bytes:
-    """Compile ``status_shim.c`` (the FMU's Linux binary) and return its bytes."""
+def compile_shim(workdir: Path, source: Path = SHIM_SOURCE) -> bytes:
+    """Compile ``status_shim.c`` (the FMU's Linux binary; ``SHIM3_SOURCE`` for FMI 3.0)
+    and return its bytes."""
     import fmpy
 
     headers = Path(fmpy.__file__).parent / "c-code"
-    out = workdir / "shim.so"
+    out = workdir / f"{source.stem}.so"
     cmd = [
-        "cc", "-shared", "-fPIC", "-O2", "-Wall", "-I", str(headers),
-        "-o", str(out), str(SHIM_SOURCE), "-ldl", "-pthread",
+        "cc", "-shared", "-fPIC", "-O2", "-Wall", "-I", str(headers), "-I", str(source.parent),
+        "-o", str(out), str(source), "-ldl", "-pthread",
     ]
     try:
         subprocess.run(cmd, check=True, capture_output=True, text=True)
     except FileNotFoundError:
         raise RuntimeError("building an FMU needs a C compiler (cc) for its status shim") from None
     except subprocess.CalledProcessError as exc:
-        raise RuntimeError(f"compiling {SHIM_SOURCE.name} failed:\n{exc.stderr}") from None
+        raise RuntimeError(f"compiling {source.name} failed:\n{exc.stderr}") from None
     return out.read_bytes()
 
 
@@ -138,9 +143,11 @@ def _installed_folder(name: str) -> str | None:
         folder = Path(entry or os.curdir)
         if not (folder / name).is_dir():
             continue
+        # the iterator closed on leaving (an unclosed one warns when any() stops early)
         with contextlib.suppress(OSError), os.scandir(folder) as children:
             if any(child.name.startswith(f"{name}-")
-                   and child.name.endswith((".dist-info", ".egg-info")) for child in children):
+                   and child.name.endswith((".dist-info", ".egg-info"))
+                   for child in children):
                 return str(folder.resolve())
     return None
 
