@@ -61,9 +61,11 @@ def _spec_from(ctx: click.Context, scenario: dict, grid, samples, seed, max_poin
             max_points=max_points)
         problems += found
         given = {name: value for name, value in scenario.items()
-                 if name not in ("params", "config", "master") and value is not None}
-        if ctx.get_parameter_source("master") is click.core.ParameterSource.COMMANDLINE:
-            given["master"] = scenario["master"]
+                 if name not in ("params", "config", "master", "fmi") and value is not None}
+        # options with a default: the file's value stands unless the command line gives one
+        for name in ("master", "fmi"):
+            if ctx.get_parameter_source(name) is click.core.ParameterSource.COMMANDLINE:
+                given[name] = int(scenario[name]) if name == "fmi" else scenario[name]
         if "plant_modes" in given:
             given["plant_modes"] = int(given["plant_modes"])
         base = base.with_values(params=base.params + tuple(scenario["params"]), **given)

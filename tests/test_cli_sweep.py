@@ -420,3 +420,25 @@ def test_the_new_bounds_options_are_checked_with_the_others(fmu_cache, tmp_path,
                      "4 problems"):
         assert fragment in result.output
     assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(("args", "fmi", "master"), [
+    ((), 2, "jacobi"),  # the file's master stands, the default standard
+    (("--fmi", "3", "--master", "gauss-seidel"), 3, "gauss-seidel"),  # the command line wins
+])
+def test_a_config_sweep_takes_fmi_and_master_from_the_command_line_only_when_given(
+        tmp_path, monkeypatch, args, fmi, master):
+    import flexlink.orchestrator.sweep as sweep_package
+
+    seen = {}
+
+    def planned(spec, **_kwargs):
+        seen["base"] = spec.base
+        raise sweep_package.SweepStopped("planned")
+
+    monkeypatch.setattr(sweep_package, "plan_sweep", planned)
+    config = tmp_path / "sweep.toml"
+    config.write_text('[sweep]\nmaster = "jacobi"\ngrid = { controller = ["csmc", "fsmc"] }\n')
+    result = CliRunner().invoke(main, ["sweep", "--config", str(config), "--dry-run", *args])
+    assert "allowed are" not in result.output
+    assert (seen["base"].fmi, seen["base"].master) == (fmi, master)
