@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
+from .layout import INDEPENDENT_3
 from .native import (
     C_LIBRARIES,
     PYTHON_RECORD,
@@ -393,7 +394,7 @@ def model_description_xml3(slave_class, model_identifier: str, token: str,
             SubElement(node, "Start", {"value": str(var.start)})
     # FMI 3.0 wants its independent variable declared; after the table's, so that
     # value references stay the table positions (as in the FMI 2.0 twin)
-    SubElement(mv, "Float64", {"name": "time", "valueReference": str(len(variables)),
+    SubElement(mv, "Float64", {"name": INDEPENDENT_3, "valueReference": str(len(variables)),
                                "description": "Simulation time", "causality": "independent",
                                "variability": "continuous", "unit": "s"})
     ms = SubElement(root, "ModelStructure")

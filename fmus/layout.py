@@ -24,12 +24,15 @@ from typing import Any, NamedTuple
 from .lifecycle import State
 from .table import Variable
 
-__all__ = ["Layout", "SetPlan", "TYPES", "CAUSALITIES", "tuple_getter"]
+__all__ = ["Layout", "SetPlan", "TYPES", "CAUSALITIES", "INDEPENDENT_3", "tuple_getter"]
 
 #: The FMI 2.0 variable types a table may use.
 TYPES = ("Real", "Integer", "Boolean", "String")
 #: The causalities a table may use.
 CAUSALITIES = ("parameter", "input", "output", "local")
+#: The name of the independent variable an FMI 3.0 model description declares after the
+#: table (the slave's ``time``: hosts such as fmusim read every variable, this one too).
+INDEPENDENT_3 = "time"
 #: Distinct value-reference lists remembered per type before the plans are dropped.
 _MAX_PLANS = 256
 
@@ -62,11 +65,15 @@ class Layout:
     """What a variable table implies, computed once per slave class."""
 
     def __init__(self, cls: type, variables: tuple[Variable, ...], prefix: str = "fmi2",
-                 type_names: dict[str, str] | None = None) -> None:
+                 type_names: dict[str, str] | None = None, independent: str | None = None
+                 ) -> None:
         names = [v.name for v in variables]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
             raise TypeError(f"{cls.__name__}.VARIABLES: duplicate names {duplicates}")
+        if independent in names:
+            raise TypeError(f"{cls.__name__}.VARIABLES: {independent!r} is the name of the "
+                            "independent variable (the simulation time)")
         odd = [v.name for v in variables
                if v.type not in TYPES or v.causality not in CAUSALITIES]
         if odd:
@@ -76,13 +83,20 @@ class Layout:
         #: fmi2GetReal is FMI 3.0's fmi3GetFloat64
         self.prefix = prefix
         self.type_names = dict(type_names or {t: t for t in TYPES})
-        self.names = tuple(names)
-        #: the FMI type of each value reference (its position in the table)
-        self.types = tuple(v.type for v in variables)
+        #: the name of the independent variable (FMI 3.0 declares one, after the table,
+        #: and a host may read it with fmi3GetFloat64: the slave's ``time``), or None
+        self.independent = independent
         self.index = {n: i for i, n in enumerate(names)}
         #: per FMI type: value reference -> name
         self.of_type = {t: {i: v.name for i, v in enumerate(variables) if v.type == t}
                         for t in TYPES}
+        if independent is not None:
+            self.of_type["Real"][len(names)] = independent
+            names.append(independent)
+        #: every readable variable by value reference
+        self.names = tuple(names)
+        #: the FMI type of each value reference (its position in the table)
+        self.types = tuple(v.type for v in variables) + (("Real",) if independent else ())
         self.parameters = frozenset(v.name for v in variables if v.causality == "parameter")
         self.inputs = tuple(v.name for v in variables if v.causality == "input")
         self.real_inputs = tuple(v.name for v in variables

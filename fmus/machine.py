@@ -82,6 +82,8 @@ class TableMachine:
     _TYPE_NAMES: ClassVar[dict[str, str] | None] = None
     #: the standard's prefix of the call names (in messages)
     _CALL_PREFIX: ClassVar[str] = "fmi2"
+    #: the independent variable the model description declares (read as ``time``), if any
+    _INDEPENDENT: ClassVar[str | None] = None
 
     @classmethod
     def _table_subclass(cls) -> None:
@@ -91,7 +93,8 @@ class TableMachine:
                             "hooks (build_core, refresh_outputs, on_inputs_changed, step) and "
                             "makes its per-run attributes there (a reset drops them)")
         if cls.VARIABLES:
-            cls._layout = Layout(cls, cls.VARIABLES, cls._CALL_PREFIX, cls._TYPE_NAMES)
+            cls._layout = Layout(cls, cls.VARIABLES, cls._CALL_PREFIX, cls._TYPE_NAMES,
+                                 cls._INDEPENDENT)
             problems = cls.parameter_problems()
             if problems:
                 raise TypeError(f"{cls.__name__}: the start values are not valid parameters: "
@@ -269,6 +272,10 @@ class TableMachine:
         if name in self._layout.parameters:
             raise FmuError(f"parameter {name} is fixed after initialization "
                            f"(tried to set {value!r})")
+        if name == self._layout.independent:
+            raise FmuError(f"{name} is the independent variable: the importer gives it as the "
+                           f"start time and the communication points, it cannot be set "
+                           f"(tried {value!r})")
         raise FmuError(f"{name} is an output: it cannot be set (tried {value!r})")
 
     # ------------------------------------------------------------ FMU state

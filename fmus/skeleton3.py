@@ -34,6 +34,7 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Status, Fmi3Variability
 from pythonfmu3.fmi3slave import Fmi3StepResult
 from pythonfmu3.variables import Boolean, Float64, Int32, String
 
+from .layout import INDEPENDENT_3
 from .lifecycle import (
     ALLOWED_STATES_3,
     CALLS_IN_3,
@@ -116,6 +117,7 @@ class TableSlave(TableMachine, Fmi3Slave):
     _SET_STATE_CALL = "fmi3SetFMUState"
     _TYPE_NAMES = TYPE_NAMES
     _CALL_PREFIX = "fmi3"
+    _INDEPENDENT = INDEPENDENT_3
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)

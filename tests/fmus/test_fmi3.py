@@ -193,6 +193,26 @@ def test_calls_these_fmus_do_not_offer_are_errors_not_the_end_of_the_process(pla
     assert "n_modes is an Int32: read it with fmi3GetInt32" in plant3.messages[-1][1]
 
 
+def test_the_independent_variable_reads_the_time_reached_and_cannot_be_set(plant3):
+    """fmusim reads every declared variable after initialization, the independent
+    ``time`` too: it is the communication point reached, in any list of Float64s."""
+    s, vr = plant3.slave, plant3.vr
+    assert vr["time"] == max(vr.values())  # declared after the table
+    plant3.into(State.INITIALIZATION_MODE)
+    assert s.getFloat64([vr["time"]]) == [0.0]
+    s.exitInitializationMode()
+    s.setFloat64([vr["tau"]], [50.0])
+    s.doStep(0.0, STEP)
+    s.doStep(STEP, STEP)
+    time, theta, again = s.getFloat64([vr["time"], vr["theta"], vr["time"]])
+    assert (time, again) == (2 * STEP, 2 * STEP) and theta > 0.0
+    assert plant3.status(lambda: s.setFloat64([vr["time"]], [1.0])) == 3
+    assert "time is the independent variable" in plant3.messages[-1][1]
+    assert "cannot be set (tried 1.0)" in plant3.messages[-1][1]
+    assert plant3.status(lambda: s.getInt32([vr["time"]])) == 3
+    assert "time is a Float64: read it with fmi3GetFloat64" in plant3.messages[-1][1]
+
+
 @pytest.mark.parametrize("key", sorted(FMU_SPECS))
 def test_each_fmi3_fmu_is_valid_for_fmpy(fmi3_fmus, key):
     assert validate_fmu(str(fmi3_fmus[key])) == []
