@@ -1,17 +1,25 @@
 """Run flexlink's five FMUs through fmusim and the FMU Compliance Checker, as any FMU.
 
-Run: ``python benchmarks/hosts/run_hosts.py --hosts HOSTS [--fmus DIR] [--ref-dir DIR]
-[--work DIR] [--json FILE]``, with ``HOSTS`` the folder ``build_hosts.sh`` built
-(``bin/fmusim``, ``bin/fmuCheck.linux64``). Exit status 0 when every run passes.
+Run: ``python benchmarks/hosts/run_hosts.py --hosts HOSTS [--fmi 2|3] [--host NAME]
+[--fmus DIR] [--ref-dir DIR] [--work DIR] [--json FILE]``, with ``HOSTS`` the folder
+``build_hosts.sh`` built (``bin/fmusim``, ``bin/fmuCheck.linux64``). Exit status 0 when
+every run passes.
 
-Each FMU (built by ``flexlink fmus build`` unless ``--fmus`` names a folder of them) runs
-through each host with its ``<Model>_in.csv`` and the start, stop and step of
+Both standards by default: the five FMI 2.0 FMUs through both hosts, the five FMI 3.0
+FMUs through fmusim (the checker reads FMI 1.0 and 2.0 only; :data:`STANDARDS`).
+``--fmi`` (repeatable) runs one standard; ``--fmus`` names a folder of five FMUs of one
+standard, read from their model descriptions.
+
+Each FMU (built by ``flexlink fmus build --fmi N`` unless ``--fmus`` names a folder of
+them) runs through each host with its ``<Model>_in.csv`` and the start, stop and step of
 ``<Model>_ref.opt`` (``tests/golden/`` by default, the layout ``flexlink export`` writes
 too), in an environment with nothing about Python: ``PATH`` is a login shell's
 (:data:`SYSTEM_PATH`: no virtualenv's or pyenv's ``bin``, so the first ``python3`` on it
 is the system's, not the FMU's Python), ``HOME`` and ``TMPDIR`` a scratch folder, no
 ``LD_PRELOAD``, ``PYTHONPATH``, ``PYTHONHOME``, ``VIRTUAL_ENV`` or ``FLEXLINK_*``: the
-FMU finds the Python it was built with by itself.
+FMU finds the Python it was built with by itself. The FMI 3.0 FMUs run with the FMI 2.0
+references (the FMI 3.0 export writes byte-identical ones) and fmusim's same options: it
+takes the standard from the model description.
 
 Both hosts follow the cross-check convention of the references: inputs of ``t_k`` set,
 ``doStep(t_k, h)``, outputs recorded as row ``t_(k+1)``. A run passes when the host exits
@@ -19,7 +27,7 @@ Both hosts follow the cross-check convention of the references: inputs of ``t_k`
 output is within ``RelTol`` times its peak: ``max |y - ref| <= RelTol * max |ref|``, the
 criterion of ``tests/test_golden.py``.
 
-Printed: one row per FMU and host (exit status, errors and warnings in the log, the
+Printed: one row per FMU, standard and host (exit status, errors and warnings in the log, the
 output closest to its tolerance, verdict), then the deviation of every output.
 """
 
@@ -34,6 +42,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -44,6 +53,8 @@ MODELS = {"plant": "FlexlinkPlant", "csmc": "FlexlinkCsmc", "fsmc": "FlexlinkFsm
           "observer": "FlexlinkObserver", "encoder": "FlexlinkEncoder"}
 #: Host name -> its executable under the hosts folder.
 HOSTS = {"fmusim": "bin/fmusim", "fmuCheck": "bin/fmuCheck.linux64"}
+#: FMI standard (major version) -> the hosts that run it.
+STANDARDS = {2: ("fmusim", "fmuCheck"), 3: ("fmusim",)}
 #: Rows must sit on the reference's grid this closely (fmuCheck adds h at every step).
 TIME_TOLERANCE = 1e-9
 RUN_TIMEOUT = 600
@@ -91,6 +102,7 @@ class HostRun:
     problems: list[str] = field(default_factory=list)
     outputs: list[OutputDeviation] = field(default_factory=list)
     log: str = ""
+    fmi: int = 2
 
     @property
     def passed(self) -> bool:
@@ -211,12 +223,31 @@ def compare(reference: Path, result: Path, experiment: Experiment
     return deviations, problems
 
 
-def run_one(host: str, exe: Path, key: str, fmu: Path, ref_dir: Path, work: Path) -> HostRun:
-    """``fmu`` through ``host`` with its reference's inputs; compared with the reference."""
+def fmi_standard(fmu: Path) -> int:
+    """The FMI major version an FMU's model description declares (2 or 3)."""
+    with zipfile.ZipFile(fmu) as archive:
+        head = archive.read("modelDescription.xml")[:4096].decode(errors="replace")
+    match = re.search(r'fmiVersion\s*=\s*"(\d+)', head)
+    if not match or int(match.group(1)) not in STANDARDS:
+        found = match.group(1) if match else "none"
+        raise ValueError(f"{fmu}: fmiVersion {found}: must be one of "
+                         f"{', '.join(f'{n}.0' for n in STANDARDS)}")
+    return int(match.group(1))
+
+
+def run_one(host: str, exe: Path, key: str, fmu: Path, ref_dir: Path, work: Path,
+            fmi: int = 2) -> HostRun:
+    """``fmu`` (FMI ``fmi``) through ``host`` with its reference's inputs; compared with
+    the reference. Results and logs go to ``work/fmi<fmi>/<host>/<key>``."""
+    if fmi not in STANDARDS:
+        raise ValueError(f"fmi = {fmi!r}: must be one of {', '.join(map(str, STANDARDS))}")
+    if host not in STANDARDS[fmi]:
+        raise ValueError(f"host = {host!r} does not run FMI {fmi}.0 FMUs: for FMI {fmi}.0 "
+                         f"use {', '.join(STANDARDS[fmi])}")
     model = MODELS[key]
     exe, fmu, ref_dir, work = (path.resolve() for path in (exe, fmu, ref_dir, work))
     experiment = read_experiment(ref_dir / f"{model}_ref.opt")
-    folder = work / host / key
+    folder = work / f"fmi{fmi}" / host / key
     folder.mkdir(parents=True, exist_ok=True)
     result, log = folder / f"{model}_out.csv", folder / f"{model}.log"
     for stale in (result, log):
@@ -236,13 +267,13 @@ def run_one(host: str, exe: Path, key: str, fmu: Path, ref_dir: Path, work: Path
     errors, warnings, first_error = count_log(host, text)
     deviations, problems = compare(ref_dir / f"{model}_ref.csv", result, experiment)
     return HostRun(key, host, exit_status, errors, warnings, first_error, problems, deviations,
-                   str(log if log.exists() else folder / "console.txt"))
+                   str(log if log.exists() else folder / "console.txt"), fmi)
 
 
-def build_fmus(out: Path) -> dict[str, Path]:
-    """flexlink's five FMUs built by ``flexlink fmus build`` into ``out``."""
-    subprocess.run([sys.executable, "-m", "flexlink", "fmus", "build", "--out", str(out)],
-                   check=True, capture_output=True, text=True, timeout=900)
+def build_fmus(out: Path, fmi: int = 2) -> dict[str, Path]:
+    """flexlink's five FMI ``fmi`` FMUs built by ``flexlink fmus build`` into ``out``."""
+    subprocess.run([sys.executable, "-m", "flexlink", "fmus", "build", "--fmi", str(fmi),
+                    "--out", str(out)], check=True, capture_output=True, text=True, timeout=900)
     return {key: out / f"{model}.fmu" for key, model in MODELS.items()}
 
 
@@ -253,7 +284,7 @@ def _format_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def summary_table(runs: list[HostRun]) -> str:
-    """One row per FMU and host."""
+    """One row per FMU, standard and host."""
     rows = []
     for run in runs:
         worst = run.worst()
@@ -263,17 +294,19 @@ def summary_table(runs: list[HostRun]) -> str:
             deviation = "; ".join(run.problems)
         if run.first_error:
             deviation += f"; log: {run.first_error[:100]}"
-        rows.append([run.fmu, run.host, "timeout" if run.exit_status is None else run.exit_status,
+        rows.append([run.fmu, f"{run.fmi}.0", run.host,
+                     "timeout" if run.exit_status is None else run.exit_status,
                      run.errors, run.warnings, deviation, "pass" if run.passed else "FAIL"])
-    return _format_table(["FMU", "host", "exit", "errors", "warnings",
+    return _format_table(["FMU", "FMI", "host", "exit", "errors", "warnings",
                           "largest deviation (max|y-ref| / max|ref|)", "verdict"], rows)
 
 
 def output_table(runs: list[HostRun]) -> str:
     """Every output of every run: its deviation, of its peak and of the tolerance."""
-    rows = [[run.fmu, run.host, o.name, f"{o.max_abs:.3g}", f"{o.of_peak:.3g}",
+    rows = [[run.fmu, f"{run.fmi}.0", run.host, o.name, f"{o.max_abs:.3g}", f"{o.of_peak:.3g}",
              f"{o.of_tolerance:.3g}"] for run in runs for o in run.outputs]
-    return _format_table(["FMU", "host", "output", "max|y-ref|", "of peak", "of tolerance"], rows)
+    return _format_table(["FMU", "FMI", "host", "output", "max|y-ref|", "of peak",
+                          "of tolerance"], rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -281,9 +314,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hosts", type=Path, required=True,
                         help="folder built by build_hosts.sh (bin/fmusim, bin/fmuCheck.linux64)")
     parser.add_argument("--host", action="append", choices=sorted(HOSTS),
-                        help="run this host only (repeatable; default: both)")
-    parser.add_argument("--fmus", type=Path, help="folder with the five .fmu files "
-                        "(default: built by `flexlink fmus build` into the work folder)")
+                        help="run this host only (repeatable; default: every host of each "
+                             "standard)")
+    parser.add_argument("--fmi", action="append", type=int, choices=sorted(STANDARDS),
+                        help="run the FMUs of this FMI standard only (repeatable; default: "
+                             "2 and 3, or the standard of --fmus)")
+    parser.add_argument("--fmus", type=Path, help="folder with the five .fmu files of one "
+                        "standard (default: built by `flexlink fmus build --fmi N` into the "
+                        "work folder)")
     parser.add_argument("--ref-dir", type=Path, default=GOLDEN,
                         help="folder with <Model>_in.csv, _ref.csv, _ref.opt "
                              "(default: tests/golden)")
@@ -304,11 +342,34 @@ def main(argv: list[str] | None = None) -> int:
                          "(build it with benchmarks/hosts/build_hosts.sh)")
     work = args.work or Path(tempfile.mkdtemp(prefix="flexlink-hosts-"))
     work.mkdir(parents=True, exist_ok=True)
-    fmus = ({key: args.fmus / f"{model}.fmu" for key, model in MODELS.items()} if args.fmus
-            else build_fmus(work / "fmus"))
-    missing = [str(path) for path in fmus.values() if not path.is_file()]
-    if missing:
-        parser.error(f"--fmus {args.fmus}: missing {', '.join(missing)}")
+    fmus: dict[int, dict[str, Path]] = {}
+    if args.fmus:
+        given = {key: args.fmus / f"{model}.fmu" for key, model in MODELS.items()}
+        missing = [str(path) for path in given.values() if not path.is_file()]
+        if missing:
+            parser.error(f"--fmus {args.fmus}: missing {', '.join(missing)}")
+        try:
+            found = {fmi_standard(path) for path in given.values()}
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+            parser.error(f"--fmus {args.fmus}: {exc}")
+        if len(found) != 1:
+            parser.error(f"--fmus {args.fmus}: FMUs of FMI {' and '.join(map(str, sorted(found)))}"
+                         ".0 mixed: one standard a folder")
+        standard = found.pop()
+        if args.fmi and set(args.fmi) != {standard}:
+            parser.error(f"--fmi {' '.join(map(str, args.fmi))}: the FMUs of --fmus "
+                         f"{args.fmus} are FMI {standard}.0")
+        standards = [standard]
+    else:
+        standards = list(dict.fromkeys(args.fmi or list(STANDARDS)))
+    plan = [(standard, host) for standard in standards for host in hosts
+            if host in STANDARDS[standard]]
+    if not plan:
+        parser.error(f"--host {' '.join(hosts)} runs no FMI "
+                     f"{' or '.join(f'{n}.0' for n in standards)} FMU (hosts by standard: "
+                     + "; ".join(f"{n}.0: {', '.join(h)}" for n, h in STANDARDS.items()) + ")")
+    for standard in dict.fromkeys(s for s, _ in plan):
+        fmus[standard] = given if args.fmus else build_fmus(work / f"fmus{standard}", standard)
 
     for host, exe in executables.items():
         flag = "--version" if host == "fmusim" else "-v"
@@ -317,8 +378,10 @@ def main(argv: list[str] | None = None) -> int:
     env = clean_environment(work / "scratch")
     print(f"environment of the hosts: PATH={env['PATH']}, HOME and TMPDIR a scratch folder, "
           "LC_ALL=C; nothing else")
-    runs = [run_one(host, executables[host], key, fmus[key], args.ref_dir, work)
-            for key in MODELS for host in hosts]
+    runs = [run_one(host, executables[host], key, fmus[standard][key], args.ref_dir, work,
+                    standard)
+            for standard in fmus for key in MODELS for host in hosts
+            if (standard, host) in plan]
     print(summary_table(runs))
     print()
     print(output_table(runs))
