@@ -1,5 +1,8 @@
 """The five FMUs through the C cross-check hosts fmusim and fmuCheck, with no environment lines.
 
+FMI 2.0 FMUs through both hosts, FMI 3.0 FMUs through fmusim (the checker reads FMI 1.0
+and 2.0 only), with the same golden references.
+
 The hosts are not pip packages: ``benchmarks/hosts/build_hosts.sh`` builds them from
 pinned sources (Reference-FMUs' fmusim, the FMU Compliance Checker). The tests run when
 they can be had:
@@ -75,12 +78,37 @@ def hosts_dir() -> Path:
     return target
 
 
-@pytest.mark.parametrize("host", sorted(run_hosts.HOSTS))
+#: (FMI standard, host): every host that runs each standard.
+CASES = [pytest.param(fmi, host, id=f"fmi{fmi}-{host}")
+         for fmi, hosts in run_hosts.STANDARDS.items() for host in hosts]
+
+
+@pytest.fixture(scope="session")
+def fmi3_fmus(fmu_cache) -> dict[str, Path]:
+    """Every flexlink FMU as FMI 3.0, built from the current sources, by key."""
+    from flexlink.fmus.build import FMU_SPECS, cached_fmu
+
+    return {key: cached_fmu(key, fmu_cache, fmi=3) for key in FMU_SPECS}
+
+
+def _fmus(request, fmi: int) -> dict[str, Path]:
+    """The FMUs of one standard (the FMI 3.0 ones built only when a case needs them)."""
+    return request.getfixturevalue("all_fmus" if fmi == 2 else "fmi3_fmus")
+
+
+def test_the_cases_are_each_standard_through_each_host_that_reads_it():
+    assert [tuple(case.values) for case in CASES] == [
+        (2, "fmusim"), (2, "fmuCheck"), (3, "fmusim")]
+
+
+@pytest.mark.parametrize(("fmi", "host"), CASES)
 @pytest.mark.parametrize("key", sorted(run_hosts.MODELS))
-def test_each_fmu_runs_in_the_c_host_with_no_environment_lines(hosts_dir, all_fmus, host, key,
-                                                               tmp_path):
-    run = run_hosts.run_one(host, hosts_dir / run_hosts.HOSTS[host], key, all_fmus[key],
-                            run_hosts.GOLDEN, tmp_path)
+def test_each_fmu_runs_in_the_c_host_with_no_environment_lines(hosts_dir, request, fmi, host,
+                                                               key, tmp_path):
+    fmu = _fmus(request, fmi)[key]
+    assert run_hosts.fmi_standard(fmu) == fmi
+    run = run_hosts.run_one(host, hosts_dir / run_hosts.HOSTS[host], key, fmu,
+                            run_hosts.GOLDEN, tmp_path, fmi)
     assert run.exit_status == 0, run.first_error or Path(run.log).read_text()[-2000:]
     assert (run.errors, run.warnings) == (0, 0), Path(run.log).read_text()[-2000:]
     assert run.problems == []
@@ -103,18 +131,30 @@ def _with_record_line(fmu: Path, out: Path, key: str, value: str) -> Path:
     return out
 
 
-@pytest.mark.parametrize("host", sorted(run_hosts.HOSTS))
+@pytest.mark.parametrize(("fmi", "host"), CASES)
 def test_an_fmu_that_cannot_find_its_python_fails_in_the_host_with_the_message(
-        hosts_dir, all_fmus, host, tmp_path):
+        hosts_dir, request, fmi, host, tmp_path):
     """The runner's verdict can fail: with its recorded libpython gone, the encoder does
-    not instantiate, the host exits non-zero and its log carries the FMU's fmi2Fatal
+    not instantiate, the host exits non-zero and its log carries the FMU's fatal
     message naming the variable to set."""
-    broken = _with_record_line(all_fmus["encoder"], tmp_path / "FlexlinkEncoder.fmu",
+    broken = _with_record_line(_fmus(request, fmi)["encoder"],
+                               tmp_path / "FlexlinkEncoder.fmu",
                                "libpython", "/nonexistent/libpython3.so")
     run = run_hosts.run_one(host, hosts_dir / run_hosts.HOSTS[host], "encoder", broken,
-                            run_hosts.GOLDEN, tmp_path / "work")
+                            run_hosts.GOLDEN, tmp_path / "work", fmi)
     assert run.exit_status not in (0, None)
     assert run.errors >= 1
     assert "FLEXLINK_LIBPYTHON" in Path(run.log).read_text()
     assert "/nonexistent/libpython3.so" in Path(run.log).read_text()
     assert not run.passed
+
+
+def test_a_host_is_refused_for_a_standard_it_does_not_read(tmp_path):
+    # refused before anything runs: no host, no FMU needed
+    with pytest.raises(ValueError, match="'fmuCheck' does not run FMI 3.0 FMUs: for FMI 3.0 "
+                                         "use fmusim"):
+        run_hosts.run_one("fmuCheck", tmp_path / "fmuCheck", "encoder",
+                          tmp_path / "FlexlinkEncoder.fmu", run_hosts.GOLDEN, tmp_path, 3)
+    with pytest.raises(ValueError, match="fmi = 1: must be one of 2, 3"):
+        run_hosts.run_one("fmusim", tmp_path / "fmusim", "encoder",
+                          tmp_path / "FlexlinkEncoder.fmu", run_hosts.GOLDEN, tmp_path, 1)
