@@ -474,3 +474,14 @@ def test_a_sweep_of_fmi3_fmus_gives_the_rows_of_the_fmi2_sweep(fmu_cache, monkey
     same = [c for c in rows[2].columns if c not in timing]
     assert "settling_time" in same or "max_abs_tip_deflection" in same
     assert rows[3][same].equals(rows[2][same])
+
+
+def test_a_table_may_not_name_a_variable_as_the_independent_one():
+    from flexlink.fmus.layout import INDEPENDENT_3, Layout
+    from flexlink.fmus.table import Variable
+
+    clash = (Variable(INDEPENDENT_3, "input", 0.0, "a clock input"),)
+    with pytest.raises(TypeError, match="'time' is the name of the independent variable"):
+        Layout(type("Clock", (), {}), clash, "fmi3", independent=INDEPENDENT_3)
+    layout = Layout(type("Clock", (), {}), clash)  # FMI 2.0 declares no independent variable
+    assert layout.of_type["Real"] == {0: "time"} and layout.names == ("time",)
