@@ -144,6 +144,7 @@ class FmuInstance:
             function.restype = c_int
         self._component = c_void_p(self.slave.component)
         self._step_args = (c_double(), c_double(), c_int(fmi2True))
+        self._value_types = (fmi2ValueReference, fmi2Real)
 
     # ----------------------------------------------------------- status
     def last_message(self) -> str:
@@ -155,6 +156,12 @@ class FmuInstance:
 
     #: the status names of the instance's standard
     status_names: tuple[str, ...] = STATUS_NAMES
+    #: the prefix of the standard's function names
+    api = "fmi2"
+    #: declared type -> (the slave's setter, the cast of a value): the types flexlink sets
+    setters: dict[str, tuple[str, type]] = {
+        "Real": ("setReal", float), "Integer": ("setInteger", int),
+        "Boolean": ("setBoolean", bool), "String": ("setString", str)}
 
     def check(self, what: str, status: int) -> None:
         """Raise :class:`FmuCallError` unless ``status`` is OK or a warning: the one place
@@ -206,36 +213,41 @@ class FmuInstance:
         self.call("fmi2EnterInitializationMode", self.slave.enterInitializationMode)
 
     def exit_initialization_mode(self) -> None:
-        self.call("fmi2ExitInitializationMode", self.slave.exitInitializationMode)
+        self.call(f"{self.api}ExitInitializationMode", self.slave.exitInitializationMode)
 
     def reset(self) -> None:
-        """``fmi2Reset``: back to the state after instantiation (the log starts afresh)."""
+        """``fmi2Reset`` (``fmi3Reset``): back to the state after instantiation (the log
+        starts afresh)."""
         self.time = 0.0
-        self.call("fmi2Reset", self.slave.reset)
+        self.call(f"{self.api}Reset", self.slave.reset)
         self._terminated = False
         self.messages.clear()
 
     def terminate(self) -> None:
-        """``fmi2Terminate``: the run is over; the instance may be reset or freed."""
-        self.call("fmi2Terminate", self.slave.terminate)
+        """``fmi2Terminate`` (``fmi3Terminate``): the run is over; the instance may be
+        reset or freed."""
+        self.call(f"{self.api}Terminate", self.slave.terminate)
         self._terminated = True
 
     def set_start_values(self, values: dict[str, Any]) -> None:
         """Set parameters by name, with the setter of each declared type."""
-        setters = {"Real": self.slave.setReal, "Integer": self.slave.setInteger,
-                   "Boolean": self.slave.setBoolean, "String": self.slave.setString}
-        casts = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
         for name, value in values.items():
             var = self.variables[name]
-            setter, vr, typed = setters[var.type], [var.valueReference], casts[var.type](value)
-            self.call(f"fmi2Set{var.type}({name})", lambda s=setter, r=vr, v=typed: s(r, [v]))
+            what = f"{self.api}Set{var.type}({name})"
+            if var.type not in self.setters:
+                raise FmuCallError(self.name, self.time, what, "failure",
+                                   f"{name} is a {var.type}: flexlink sets only "
+                                   f"{', '.join(self.setters)} parameters")
+            setter_name, cast = self.setters[var.type]
+            setter, vr, typed = getattr(self.slave, setter_name), [var.valueReference], cast(value)
+            self.call(what, lambda s=setter, r=vr, v=typed: s(r, [v]))
 
     def free(self) -> int:
         """Terminate and free; never raises (used on the way out of failures too).
 
         Returns ``fmi2Terminate``'s status (0 when it succeeded or the instance was
         already freed). After ``fmi2Fatal`` the instance is left alone: FMI 2.0
-        allows no further call to it.
+        allows no further call to it (nor FMI 3.0 after ``fmi3Fatal``).
         """
         if not self._live:
             return 0
@@ -244,9 +256,9 @@ class FmuInstance:
             status = 0
         else:
             try:
-                status = self.attempt("fmi2Terminate", self.slave.terminate)[0]
+                status = self.attempt(f"{self.api}Terminate", self.slave.terminate)[0]
             except FmuCallError:  # an instance in error may refuse terminate
-                status = STATUS_NAMES.index("fmi2Error")
+                status = self.status_names.index(f"{self.api}Error")
         if status == FATAL:
             return status
         try:
@@ -255,14 +267,20 @@ class FmuInstance:
             pass
         return status
 
+    def _buffers(self, names: Sequence[str]):
+        """The value references of ``names``, a buffer of as many doubles, its array."""
+        vr_type, float_type = self._value_types
+        n = len(names)
+        vrs = (vr_type * n)(*[self.variables[v].valueReference for v in names])
+        buffer = (float_type * n)()
+        return vrs, buffer, np.frombuffer(buffer, dtype=np.float64)
+
     # -------------------------------------------------------- hot path
     def reader(self, names: Sequence[str]) -> tuple[Callable[[], None], np.ndarray]:
         """A function that reads the Real outputs ``names``, and the array it fills."""
-        n = len(names)
-        vrs = (fmi2ValueReference * n)(*[self.variables[v].valueReference for v in names])
-        buffer = (fmi2Real * n)()
-        view = np.frombuffer(buffer, dtype=np.float64)
-        get, component, check, count = self._get_real, self._component, self.check, c_size_t(n)
+        vrs, buffer, view = self._buffers(names)
+        get, component, check = self._get_real, self._component, self.check
+        count = c_size_t(len(names))
 
         def read() -> None:
             status = get(component, vrs, count, buffer)
@@ -273,12 +291,9 @@ class FmuInstance:
 
     def writer(self, names: Sequence[str]) -> tuple[Callable[[], None], np.ndarray]:
         """A function that sets the Real inputs ``names``, and the array it sends."""
-        n = len(names)
-        vrs = (fmi2ValueReference * n)(*[self.variables[v].valueReference for v in names])
-        buffer = (fmi2Real * n)()
-        view = np.frombuffer(buffer, dtype=np.float64)
+        vrs, buffer, view = self._buffers(names)
         set_real, component, check = self._set_real, self._component, self.check
-        count = c_size_t(n)
+        count = c_size_t(len(names))
         what = f"fmi2SetReal({', '.join(names)})"
 
         def write() -> None:
@@ -311,6 +326,9 @@ class FmuInstance3(FmuInstance):
     """
 
     status_names = STATUS_NAMES_3
+    api = "fmi3"
+    setters = {"Float64": ("setFloat64", float), "Int32": ("setInt32", int),
+               "Boolean": ("setBoolean", bool), "String": ("setString", str)}
 
     def __init__(self, name: str, archive: FmuArchive) -> None:
         from fmpy.fmi3 import FMU3Slave, fmi3Float64, fmi3ValueReference
@@ -362,64 +380,13 @@ class FmuInstance3(FmuInstance):
         self.call("fmi3EnterInitializationMode", lambda: self.slave.enterInitializationMode(
             startTime=self.time, stopTime=self._stop))
 
-    def exit_initialization_mode(self) -> None:
-        self.call("fmi3ExitInitializationMode", self.slave.exitInitializationMode)
-
-    def reset(self) -> None:
-        """``fmi3Reset``: back to the state after instantiation (the log starts afresh)."""
-        self.time = 0.0
-        self.call("fmi3Reset", self.slave.reset)
-        self._terminated = False
-        self.messages.clear()
-
-    def terminate(self) -> None:
-        """``fmi3Terminate``: the run is over; the instance may be reset or freed."""
-        self.call("fmi3Terminate", self.slave.terminate)
-        self._terminated = True
-
-    def set_start_values(self, values: dict[str, Any]) -> None:
-        """Set parameters by name, with the setter of each declared type."""
-        setters = {"Float64": self.slave.setFloat64, "Int32": self.slave.setInt32,
-                   "Boolean": self.slave.setBoolean, "String": self.slave.setString}
-        casts = {"Float64": float, "Int32": int, "Boolean": bool, "String": str}
-        for name, value in values.items():
-            var = self.variables[name]
-            if var.type not in setters:
-                raise FmuCallError(self.name, self.time, f"fmi3Set{var.type}({name})",
-                                   "failure", f"{name} is a {var.type}: flexlink sets only "
-                                   f"{', '.join(setters)} parameters")
-            setter, vr, typed = setters[var.type], [var.valueReference], casts[var.type](value)
-            self.call(f"fmi3Set{var.type}({name})", lambda s=setter, r=vr, v=typed: s(r, [v]))
-
-    def free(self) -> int:
-        """Terminate and free; never raises (see :meth:`FmuInstance.free`)."""
-        if not self._live:
-            return 0
-        self._live = False
-        if self._terminated:
-            status = 0
-        else:
-            try:
-                status = self.attempt("fmi3Terminate", self.slave.terminate)[0]
-            except FmuCallError:
-                status = STATUS_NAMES_3.index("fmi3Error")
-        if status == FATAL:
-            return status
-        try:
-            self.slave.freeInstance()
-        except Exception:  # noqa: BLE001
-            pass
-        return status
-
     # -------------------------------------------------------- hot path
     def reader(self, names: Sequence[str]) -> tuple[Callable[[], None], np.ndarray]:
-        """A function that reads the Float64 outputs ``names``, and the array it fills."""
-        vr_type, float_type = self._value_types
-        n = len(names)
-        vrs = (vr_type * n)(*[self.variables[v].valueReference for v in names])
-        buffer = (float_type * n)()
-        view = np.frombuffer(buffer, dtype=np.float64)
-        get, component, check, count = self._get_real, self._component, self.check, c_size_t(n)
+        """A function that reads the Float64 outputs ``names``, and the array it fills
+        (FMI 3.0's getter takes the number of values too)."""
+        vrs, buffer, view = self._buffers(names)
+        get, component, check = self._get_real, self._component, self.check
+        count = c_size_t(len(names))
 
         def read() -> None:
             status = get(component, vrs, count, buffer, count)
@@ -430,13 +397,9 @@ class FmuInstance3(FmuInstance):
 
     def writer(self, names: Sequence[str]) -> tuple[Callable[[], None], np.ndarray]:
         """A function that sets the Float64 inputs ``names``, and the array it sends."""
-        vr_type, float_type = self._value_types
-        n = len(names)
-        vrs = (vr_type * n)(*[self.variables[v].valueReference for v in names])
-        buffer = (float_type * n)()
-        view = np.frombuffer(buffer, dtype=np.float64)
+        vrs, buffer, view = self._buffers(names)
         set_real, component, check = self._set_real, self._component, self.check
-        count = c_size_t(n)
+        count = c_size_t(len(names))
         what = f"fmi3SetFloat64({', '.join(names)})"
 
         def write() -> None:
