@@ -76,8 +76,10 @@ def scenario_options(command: Callable) -> Callable:
         click.option("--theta-d", type=float, default=None, help="Hub-angle set-point [rad]."),
         click.option("--master", type=click.Choice(list(SCHEDULES)),
                      default=DEFAULT_SCENARIO.master, show_default=True,
-                     help="Master schedule: flexlink's Gauss-Seidel, or the Jacobi schedule of "
-                          "most other tools (with its validated parameter set)."),
+                     help="Master schedule: flexlink's Gauss-Seidel, the Jacobi schedule of "
+                          "most other tools (with its validated parameter set), or "
+                          "step-then-pass (each FMU steps, then passes its outputs on: "
+                          "CoFmuPy's Gauss-Seidel)."),
         click.option("--design", type=click.Choice(list(DESIGNS)), default=None,
                      help="The controllers' and observer's constants: 'robust' holds over "
                           "E 0.8-1.2x and payload 0.25-2x, 'paper' is Chalhoub et al.'s "

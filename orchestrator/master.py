@@ -15,7 +15,8 @@ on, it is neither read, set nor stepped again, and the loop goes on. A failure o
 an instance that feeds another one, or any failure while instantiating and
 initializing, ends the run as before. What
 is exchanged at each point, and in which order, is the schedule's
-(:mod:`~flexlink.orchestrator.schedules`: Gauss-Seidel by default, Jacobi);
+(:mod:`~flexlink.orchestrator.schedules`: Gauss-Seidel by default, Jacobi, and
+step-then-pass, which steps the participants itself between its exchanges);
 what is done with the results is the observers' (:mod:`~flexlink.orchestrator.observers`:
 a recorder, the results writer, the Rerun sink, the progress bar, the summary).
 
@@ -273,6 +274,17 @@ class CoSimulation:
                             step_all(t, h, i)  # the failed one is gone: i is the next
                             return
 
+                def step_interleaved(t: float, h: float) -> None:
+                    first = 0
+                    while True:
+                        try:
+                            schedule.step(t, h, first)
+                            return
+                        except FmuCallError as exc:
+                            drop(exc)
+                            first = self.order.index(exc.instance)  # now read as failed
+
+                interleaved = schedule.interleaved
                 for k in range(len(grid)):
                     t = grid.time(k)
                     try:
@@ -294,6 +306,9 @@ class CoSimulation:
                     if stop:
                         break
                     h = grid.step_from(k)
+                    if interleaved:
+                        step_interleaved(t, h)
+                        continue
                     try:
                         for participant in steppers:
                             participant.step(t, h)

@@ -1,10 +1,12 @@
 """Schedules: in which order a master reads outputs and sets inputs at a communication point.
 
 The execution (:class:`~flexlink.orchestrator.master.CoSimulation`) instantiates,
-initializes and steps the participants; a schedule decides only the exchange.
-Every participant steps ``t_k -> t_k+1`` with its inputs held, after the
-exchange at ``t_k``. The row of results at ``t_k`` holds the outputs the
-schedule read at ``t_k``.
+initializes and steps the participants; a schedule decides the exchange. For
+:class:`GaussSeidel` and :class:`Jacobi` every participant steps ``t_k -> t_k+1``
+with its inputs held, after the exchange at ``t_k``. An *interleaved* schedule
+(:attr:`Schedule.interleaved`, :class:`StepThenPass`) also steps the participants
+itself, between exchanges (:meth:`Schedule.step`). The row of results at ``t_k``
+holds the outputs the schedule read at ``t_k``.
 
 :class:`GaussSeidel` (flexlink's own master)
     visits the participants in the order of their declared direct feedthrough:
@@ -18,6 +20,15 @@ schedule read at ``t_k``.
     input from those values. An output with direct feedthrough read at ``t_k``
     therefore still reflects the inputs of ``t_k-1``: each feedthrough stage adds
     one step of delay.
+:class:`StepThenPass` (CoFmuPy's Gauss-Seidel)
+    steps the participants one after the other, in the order of the declared
+    direct feedthrough, and passes each one's outputs at ``t_k+1`` on as soon as
+    it has stepped. A participant therefore steps ``t_k -> t_k+1`` with the
+    inputs from the participants before it already at ``t_k+1`` (one step
+    early), and those from itself or the ones after it at ``t_k``. For the
+    paper's loop: the observer steps with the measurement of ``t_k+1``, the
+    controller with the estimates of ``t_k+1``, and the torque it then outputs
+    at ``t_k+1`` from them is held by the plant over ``t_k+1 -> t_k+2``.
 
 A new schedule subclasses :class:`Schedule` and implements :meth:`~Schedule.order`,
 :meth:`~Schedule.initial_exchange` and :meth:`~Schedule.exchange` on the
@@ -38,7 +49,8 @@ from .errors import FmuCallError
 from .system import SystemSpec
 from .validation import evaluation_order
 
-__all__ = ["Schedule", "GaussSeidel", "Jacobi", "Port", "FailedPort", "SCHEDULES", "schedule_named"]
+__all__ = ["Schedule", "GaussSeidel", "Jacobi", "StepThenPass", "Port", "FailedPort",
+           "SCHEDULES", "schedule_named"]
 
 
 class Port:
@@ -62,6 +74,7 @@ class Port:
     def __init__(self, participant, outputs: Sequence[str], columns: slice,
                  inputs: Sequence[tuple[str, int, int]], position: int) -> None:
         self.participant = participant
+        self.failed = False
         self.name = participant.name
         self.outputs = list(outputs)
         self.columns = columns
@@ -126,6 +139,9 @@ class FailedPort(Port):
     (see :mod:`~flexlink.orchestrator.master`) and binds the schedule again.
     """
 
+    #: A failed participant is not stepped again (see :meth:`Schedule.step`).
+    failed = True
+
     def __init__(self, port: Port) -> None:
         self.participant = port.participant
         self.name = port.name
@@ -146,6 +162,9 @@ class Schedule(ABC):
 
     #: The name users give (``--master NAME``).
     name: ClassVar[str]
+    #: Whether the schedule steps the participants itself (:meth:`step`); otherwise
+    #: the execution steps every participant after each :meth:`exchange`.
+    interleaved: ClassVar[bool] = False
 
     @abstractmethod
     def order(self, spec: SystemSpec, descriptions: Mapping[str, ModelDescription],
@@ -163,6 +182,11 @@ class Schedule(ABC):
     @abstractmethod
     def exchange(self, row: np.ndarray, t: float, k: int) -> None:
         """At ``t_k``: read the outputs into ``row``, set every input for the next step."""
+
+    def step(self, t: float, h: float, first: int = 0) -> None:
+        """An interleaved schedule's step ``t -> t + h`` of the ports from ``first`` on
+        (after a failed one the execution resumes with the next)."""
+        raise NotImplementedError(f"the {self.name} schedule is not interleaved")
 
 
 class GaussSeidel(Schedule):
@@ -234,12 +258,60 @@ class Jacobi(Schedule):
         self._write_all(np.zeros_like(row) if self.zero_start and k == 0 else row)
 
 
+class StepThenPass(Schedule):
+    """Each participant steps, then its outputs are passed on, before the next steps.
+
+    The order is :class:`GaussSeidel`'s (the declared direct feedthrough), so the
+    connections along it are one step early and those against it (the torque
+    back to the plant) hold the value of ``t_k``: no connection is late. At the
+    start the exchange is :class:`GaussSeidel`'s; from then on the inputs are set
+    while stepping, and :meth:`exchange` only hands over the row read then.
+    """
+
+    name = "step-then-pass"
+    interleaved = True
+    #: The row being read while stepping (the next point's).
+    _next: np.ndarray | None = None
+
+    def order(self, spec, descriptions, sources=()):
+        return [*sources, *evaluation_order(spec, descriptions, ignore=sources)]
+
+    def bind(self, ports):
+        super().bind(ports)
+        self._gauss_seidel = GaussSeidel()
+        self._gauss_seidel.bind(self.ports)
+        # what each port passes on once stepped: its consumers' inputs it feeds
+        self._passes = [[target.writer([e for e in target.inputs if e[2] == port.position])
+                         for target in self.ports
+                         if any(e[2] == port.position for e in target.inputs)]
+                        for port in self.ports]
+
+    def initial_exchange(self, row, t):
+        self._gauss_seidel.initial_exchange(row, t)
+
+    def exchange(self, row, t, k):
+        if k == 0 or self._next is None:
+            self._gauss_seidel.exchange(row, t, k)
+            self._next = row.copy()  # the columns no participant reads (none) stay as here
+        else:
+            row[:] = self._next
+
+    def step(self, t, h, first=0):
+        row, end = self._next, t + h
+        for port, passes in zip(self.ports[first:], self._passes[first:], strict=True):
+            if not port.failed:
+                port.participant.step(t, h)
+            port.read(row, end)
+            for write in passes:
+                write(row)
+
+
 #: The schedules by user-facing name.
-SCHEDULES: dict[str, type[Schedule]] = {s.name: s for s in (GaussSeidel, Jacobi)}
+SCHEDULES: dict[str, type[Schedule]] = {s.name: s for s in (GaussSeidel, Jacobi, StepThenPass)}
 
 
 def schedule_named(name: str) -> Schedule:
-    """A new schedule by its name (``gauss-seidel`` or ``jacobi``)."""
+    """A new schedule by its name (``gauss-seidel``, ``jacobi`` or ``step-then-pass``)."""
     try:
         return SCHEDULES[name]()
     except KeyError:
