@@ -111,9 +111,11 @@ DEFAULT_SCENARIO = Scenario()
 #: The controller's four inputs and where each comes from, by state source.
 _STATE_WIRING = {
     "observer": {"theta": "observer.theta_hat", "q1": "observer.q1_hat",
-                 "theta_dot": "observer.theta_dot_hat", "q1_dot": "observer.q1_dot_hat"},
+                 "theta_dot": "observer.theta_dot_hat", "q1_dot": "observer.q1_dot_hat",
+                 "state_time": "observer.estimate_time"},
     "true": {"theta": "plant.theta", "q1": "plant.q1",
-             "theta_dot": "plant.theta_dot", "q1_dot": "plant.q1_dot"},
+             "theta_dot": "plant.theta_dot", "q1_dot": "plant.q1_dot",
+             "state_time": "plant.sample_time"},
 }
 
 
@@ -439,11 +441,13 @@ def preset(
     step, stop : float
         Communication step and stop time [s].
     sensor : {"ideal", "encoder"}
-        ``ideal``: the observer reads ``plant.theta`` (no sensor instance; the
-        system is exactly the one before sensors existed). ``encoder``: an
+        ``ideal``: the observer reads ``plant.theta`` and its time stamp
+        ``plant.sample_time`` (no sensor instance). ``encoder``: an
         instance :data:`SENSOR_INSTANCE` of the encoder FMU between them
         (``plant.theta -> sensor.theta``, ``sensor.theta_measured ->
-        observer.theta``); a controller on true states still reads the plant.
+        observer.theta``; the measurement has no time stamp); a controller on true
+        states still reads the plant. The controller reads its states' time stamp
+        (``observer.estimate_time`` or ``plant.sample_time``) with them.
     """
     problems = []
     if controller not in CONTROLLERS:
@@ -465,6 +469,9 @@ def preset(
         measured = f"{SENSOR_INSTANCE}.theta_measured"
     instances["observer"] = {"fmu": "observer", "parameters": {}}
     instances["controller"] = {"fmu": controller, "parameters": {}}
+    if sensor == "ideal":
+        # the measurement's time stamp: the observer compensates the lag the master gives
+        connections.append({"from": "plant.sample_time", "to": "observer.theta_time"})
     connections += [
         {"from": measured, "to": "observer.theta"},
         {"from": "controller.tau", "to": "observer.tau"},

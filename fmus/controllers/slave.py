@@ -8,6 +8,13 @@ was set (at most one evaluation per sample, reused by ``fmi2DoStep``); the
 internal states (the boundary-layer thickness Phi and the V2 weight w) advance
 only in ``fmi2DoStep``, with the inputs of ``t_k`` held.
 
+Time stamps: with ``state_time`` connected (the observer's ``estimate_time`` or
+the plant's ``sample_time``) the controller sees how many steps late the master
+hands it its state (0 on flexlink's Gauss-Seidel and on a step-then-pass master,
+1 on a Jacobi one) and takes the law at the state predicted to its own time over
+those steps, with the torques it held over them: the same parameters serve every
+master. ``predict_steps`` is then not used.
+
 With ``predict_steps = 1`` (for a master that passes the torque on one step
 late, e.g. a Jacobi one) ``fmi2DoStep`` also predicts the state at ``t_k+1``, and
 the outputs from then on are the law at the predicted state: setting an input no
@@ -17,6 +24,7 @@ longer changes them (the declared feedthrough is then a superset).
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -45,7 +53,10 @@ from .sliding import (
 __all__ = ["FlexlinkCsmc", "FlexlinkFsmc", "CSMC_VARIABLES", "FSMC_VARIABLES",
            "check_csmc_parameters", "check_fsmc_parameters"]
 
-_STATES = ("theta", "q1", "theta_dot", "q1_dot")
+#: The most steps of lag a controller predicts its time-stamped state inputs over.
+_MAX_LAG = 3
+
+_STATES = ("theta", "q1", "theta_dot", "q1_dot", "state_time")
 
 _INPUTS = (
     Variable("theta", "input", 0.0, "Hub angle (true or estimated)", "rad"),
@@ -53,13 +64,17 @@ _INPUTS = (
              "estimated)", "m"),
     Variable("theta_dot", "input", 0.0, "Hub angular rate (true or estimated)", "rad/s"),
     Variable("q1_dot", "input", 0.0, "Rate of q1 (true or estimated)", "m/s"),
+    Variable("state_time", "input", -1.0,
+             "Time stamp of the four state inputs: the time they are for (the observer's "
+             "estimate_time or the plant's sample_time); negative: none (they are then taken "
+             "as of the controller's time, predict_steps applies)", "s"),
 )
 
 _COMMON_OUTPUTS = (
     Variable("tau", "output", 0.0, "Hub torque at the sample instant (0 before t_on)", "N.m",
              depends_on=_STATES),
     Variable("s", "output", 0.0, "Sliding variable s = thetadot + lambda (theta - theta_d)",
-             "rad/s", depends_on=("theta", "theta_dot")),
+             "rad/s", depends_on=("theta", "theta_dot", "state_time")),
     Variable("phi", "output", 0.0, "Boundary-layer thickness Phi (internal state, eq. 22)",
              "rad/s", depends_on=()),
 )
@@ -129,9 +144,9 @@ FSMC_VARIABLES = (
     *_INPUTS,
     *_COMMON_OUTPUTS,
     Variable("eta", "output", 0.0, "Fuzzy-tuned eta (eta-FIS of e_n)", "rad/s2",
-             depends_on=("theta",)),
+             depends_on=("theta", "state_time")),
     Variable("alpha", "output", 0.0, "alpha-FIS output (used by the V2 law only)", "rad/s2",
-             depends_on=("theta", "theta_dot")),
+             depends_on=("theta", "theta_dot", "state_time")),
     Variable("w", "output", 0.0, "V2 weight w (internal state, eq. 27)", None, depends_on=()),
     *_common_parameters(7.5),
     Variable("v2_enabled", "parameter", False,
@@ -210,6 +225,10 @@ class _ControllerSlave(TableSlave):
             self.core = self._make_core()
         except ValueError as exc:
             raise FmuError(str(exc)) from None
+        self._made_at = math.nan
+        self._step = 0.0
+        self._law_state = self._inputs()
+        self._torques: deque[tuple[float, float]] = deque(maxlen=_MAX_LAG)
 
     def on_inputs_changed(self, names: Sequence[str]) -> None:
         if all(map(math.isfinite, map(self.__dict__.__getitem__, names))):
@@ -226,6 +245,9 @@ class _ControllerSlave(TableSlave):
         self.tau, self.s, self.phi = out.tau, out.s, out.phi
 
     def refresh_outputs(self) -> None:
+        if self.state_time >= 0.0:
+            self._refresh_stamped()
+            return
         core = self.core
         state = core.predicted
         if state is None:
@@ -239,8 +261,44 @@ class _ControllerSlave(TableSlave):
         self._evaluation = out = core.evaluate(self.time, state)
         self._write(out)
 
+    def _refresh_stamped(self) -> None:
+        """The outputs at the controller's time from time-stamped state inputs.
+
+        The torque at ``t_k`` is made once, at the first evaluation at ``t_k`` (a master
+        that reads the outputs before it sets the inputs of ``t_k`` has handed it on
+        already), from the inputs predicted over the steps they are late with the
+        torques held over those steps (:meth:`SlidingModeCore.state_after`). Inputs
+        from a later time (a master that passes outputs on before this FMU steps) are
+        the next sample's: the torque at ``t_k`` stays."""
+        t = self.time
+        if self._made_at == t:
+            return
+        self._made_at = t
+        x = self._inputs()
+        h = self._step
+        lag = round((t - self.state_time) / h) if h > 0.0 else 0
+        if lag > 0:
+            start = self.state_time
+            x = self.core.state_after(x, [self._torque_at(start + i * h, h)
+                                          for i in range(min(lag, _MAX_LAG))], h)
+        self._law_state = x
+        self._evaluation = out = self.core.evaluate(t, x)
+        self._write(out)
+        self._torques.append((t, out.tau))
+
+    def _torque_at(self, t: float, h: float) -> float:
+        """The torque this controller output at ``t`` (0 before its first output)."""
+        for time, tau in reversed(self._torques):
+            if time <= t + 0.5 * h:
+                return tau
+        return 0.0
+
     def step(self, current_time: float, step_size: float) -> None:
         # Outputs at t_k + h (new Phi, w) are computed when next needed.
+        if self.state_time >= 0.0:
+            self._step = step_size
+            self.core.advance(current_time, step_size, self._law_state, self._evaluation)
+            return
         self.core.advance(current_time, step_size, self._inputs(), self._evaluation)
 
 

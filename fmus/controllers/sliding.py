@@ -23,6 +23,10 @@ inputs at ``t_k`` and of the internal states ``Phi_k``, ``w_k``
 states to ``t_k + h`` with ``k`` and ``wdot`` held (zero-order hold): Phi exactly
 (``Phi' = k - lambda Phi`` is linear), w by an Euler step.
 
+Lag compensation (:meth:`SlidingModeCore.state_after`): a controller whose state
+inputs are time-stamped predicts them over the steps they are late, with the
+torques it held over those steps, on the same model.
+
 One-step prediction (``predict_steps = 1``, for masters that delay the torque
 by a step, see :mod:`flexlink.orchestrator.schedules`): :meth:`SlidingModeCore.advance`
 also predicts the state at ``t_k + h`` from the inputs at ``t_k`` and the torque
@@ -347,6 +351,8 @@ class SlidingModeCore:
         self._link_inertia = self.design.link.hub_inertia - 1.0 / self.design.b1(0.0)
         self.predict_steps = predict_steps
         self.predictor = ZohPredictor(self.design) if predict_steps else None
+        #: The predictor of :meth:`state_after` (made on first use).
+        self._lag_predictor: ZohPredictor | None = self.predictor
         #: The state predicted for the current sample (``predict_steps = 1``, after a step).
         self.predicted: tuple[float, float, float, float] | None = None
 
@@ -406,6 +412,21 @@ class SlidingModeCore:
         if not math.isfinite(tau):
             raise FloatingPointError(f"the torque became non-finite ({tau!r}) at state {x!r}")
         return ControlOutput(tau, s, phi, eta, alpha, self.w, kbar, k, phi_dot, w_dot, v2_on)
+
+    def state_after(self, x, torques, h: float) -> tuple[float, float, float, float]:
+        """The state ``len(torques)`` steps of ``h`` after ``x``, each torque held over its
+        step: how a controller that sees its state inputs that many steps late (the
+        master's lag, from their time stamp) brings them to its own time. The one-mode
+        nominal model linearised at rest, zero-order hold (:class:`ZohPredictor`, the
+        ``predict_steps`` prediction); no torques: ``x`` itself."""
+        if not torques:
+            return x
+        predictor = self._lag_predictor
+        if predictor is None:
+            predictor = self._lag_predictor = ZohPredictor(self.design)
+        for tau in torques:
+            x = predictor.predict(x, tau, h)
+        return x
 
     def law_state(self, x):
         """The state the law is taken at for the inputs ``x``: ``x`` itself, or the

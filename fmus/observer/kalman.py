@@ -174,6 +174,10 @@ class KalmanCore:
         The link the model is made of (the paper's by default).
     """
 
+    #: What a correction and a prediction change (each replaced, never changed in
+    #: place): a :class:`~.stamped.MeasurementTimeline` keeps and restores them.
+    SNAPSHOT = ("prior", "estimate", "_gain", "_p_prior", "_p_post", "_startup")
+
     def __init__(self, model_modes: int = 2, measurement_var: float = 1e-10,
                  process_noise=(9e-6, 9e-6), startup_std=(0.1, 0.01, 1.0, 1.0),
                  initial_estimate=(0.1, 0.004, 0.2, 0.5),

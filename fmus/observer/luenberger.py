@@ -89,6 +89,10 @@ class LuenbergerCore:
         start-up stage uses the robust poles.
     """
 
+    #: What a correction and a prediction change (each replaced, never changed in
+    #: place): a :class:`~.stamped.MeasurementTimeline` keeps and restores them.
+    SNAPSHOT = ("prior", "estimate", "_gain")
+
     def __init__(self, poles=DEFAULT_POLES, initial_estimate=(0.1, 0.004, 0.2, 0.5),
                  design: DesignModel | None = None, startup_poles=None) -> None:
         self.poles = check_poles(poles, "luenberger poles")

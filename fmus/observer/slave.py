@@ -42,6 +42,16 @@ the stale ``theta``. At the start they are the prior. The declared feedthrough
 from ``theta`` is then a superset for the estimates. (The sliding-mode kind's
 estimates are of that form already.)
 
+Time stamps (Luenberger and Kalman kinds): with ``theta_time`` connected to the
+plant's ``sample_time`` the observer sees how late (or early) the master hands it
+each measurement and uses it at the time it was taken
+(:class:`~.stamped.MeasurementTimeline`): on flexlink's Gauss-Seidel master that is
+the current estimator above, on a Jacobi master the prediction form, on a
+step-then-pass master the current estimator again (the measurement of ``t_k+1``
+that arrives before ``doStep(t_k)`` waits for ``t_k+1``), all with the same
+parameters; ``prediction_estimator`` is then not used. The estimates are always
+for the observer's time, published as ``estimate_time``.
+
 Errors (``fmi2Error``, message names the time and the variable): a non-finite
 ``theta`` or ``tau``; an estimate leaving the divergence bound
 :data:`DIVERGENCE_BOUND` (|theta_hat| 100 rad, |q1_hat| 1 m, |theta_dot_hat|
@@ -68,11 +78,12 @@ from ..skeleton import (
 from .kalman import KalmanCore, measurement_variance
 from .luenberger import DEFAULT_POLES, STARTUP_POLES, STARTUP_TIME, LuenbergerCore
 from .sliding import KBARS, SlidingModeCore, SwitchingBounds
+from .stamped import MeasurementTimeline
 
 __all__ = ["FlexlinkObserver", "VARIABLES", "DIVERGENCE_BOUND", "ESTIMATE_NAMES", "KINDS",
            "check_parameters"]
 
-_FEEDTHROUGH = ("theta",)
+_FEEDTHROUGH = ("theta", "theta_time")
 
 #: Output names of the four estimates, in state order.
 ESTIMATE_NAMES = ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")
@@ -99,6 +110,9 @@ VARIABLES = (
     Variable("theta", "input", 0.0, "Measured hub angle at the communication point", "rad"),
     Variable("tau", "input", 0.0, "Applied hub torque, held over the communication step",
              "N.m"),
+    Variable("theta_time", "input", -1.0,
+             "Time stamp of theta: the time it was taken (the plant's sample_time); "
+             "negative: none (theta is then taken as of the observer's time)", "s"),
     Variable("theta_hat", "output", 0.1, "Estimated hub angle", "rad", depends_on=_FEEDTHROUGH),
     Variable("q1_hat", "output", 0.004, "Estimated modal coordinate q1 (the paper's q21)", "m",
              depends_on=_FEEDTHROUGH),
@@ -108,6 +122,9 @@ VARIABLES = (
              depends_on=_FEEDTHROUGH),
     Variable("innovation", "output", 0.0, "Measured minus predicted hub angle", "rad",
              depends_on=_FEEDTHROUGH),
+    Variable("estimate_time", "output", 0.0,
+             "Time stamp of the estimates: the time they are for (the observer's time)", "s",
+             depends_on=()),
     Variable("kind", "parameter", "luenberger",
              "Observer kind: 'luenberger' (default), 'kalman' (on the test-bed model) or "
              "'sliding-mode' (the paper's)", type="String"),
@@ -260,6 +277,11 @@ class FlexlinkObserver(TableSlave):
     )
     check_parameters = staticmethod(check_parameters)
 
+    @property
+    def estimate_time(self) -> float:
+        """The estimates' time stamp: the observer's own time."""
+        return self.time
+
     def _in_startup(self, t: float) -> bool:
         return t < self.startup_time - _TIME_TOL
 
@@ -300,6 +322,9 @@ class FlexlinkObserver(TableSlave):
                 )
         except ValueError as exc:
             raise FmuError(str(exc)) from None
+        self._timeline = (MeasurementTimeline(self.core, self.time)
+                          if isinstance(self.core, (LuenbergerCore, KalmanCore)) else None)
+        self._step = float(self.communication_step)
 
     def on_inputs_changed(self, names: list[str]) -> None:
         # A bad measurement is an error at once; the correction with a good one
@@ -311,9 +336,13 @@ class FlexlinkObserver(TableSlave):
         """Correct the prediction at t_k with theta at t_k; publish the corrected
         estimate (current-estimator form) or the prediction itself (prediction form)."""
         core = self.core
-        estimate = core.correct(self.theta)
-        if self._predicting:
-            estimate = core.prior
+        if self.theta_time >= 0.0 and self._timeline is not None:
+            # the lag this master gives the measurement, compensated (see .stamped)
+            estimate = self._timeline.estimate(self.theta, self.theta_time, self._step)
+        else:
+            estimate = core.correct(self.theta)
+            if self._predicting:
+                estimate = core.prior
         # plain floats on the hot path
         estimate = core.published(estimate) if self._full_state else estimate.tolist()
         self._check_bound(estimate, self.time)
@@ -322,7 +351,11 @@ class FlexlinkObserver(TableSlave):
 
     def step(self, current_time: float, step_size: float) -> None:
         core = self.core
-        if isinstance(core, (LuenbergerCore, KalmanCore)):  # checked once corrected
+        self._step = step_size
+        if self._timeline is not None and self.theta_time >= 0.0:
+            self._timeline.predict(self.tau, step_size, self._in_startup(current_time + step_size),
+                                   current_time + step_size)
+        elif isinstance(core, (LuenbergerCore, KalmanCore)):  # checked once corrected
             core.predict(self.tau, step_size, self._in_startup(current_time + step_size))
         else:
             # The sliding-mode kind integrates the estimate itself: a divergence

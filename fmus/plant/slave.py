@@ -39,6 +39,11 @@ VARIABLES = (
     Variable("tip_y", "output", 0.0, "Payload position Y in the inertial frame", "m",
              depends_on=_NO_FEEDTHROUGH),
     Variable("energy", "output", 0.0, "Mechanical energy T + U", "J", depends_on=_NO_FEEDTHROUGH),
+    # The receivers' clock: each compares it with its own time to see how late the
+    # outputs reach it under the master's schedule (0, 1 or 2 steps) and compensates.
+    Variable("sample_time", "output", 0.0,
+             "Time stamp of the outputs: the time they are for (the plant's time)", "s",
+             depends_on=_NO_FEEDTHROUGH),
     Variable("n_modes", "parameter", 2, "Number of elastic modes (1 or 2)", type="Integer",
              min=1, max=2),
     # > 0 (the validator): the mode shapes are those of a beam with a tip mass
@@ -108,6 +113,11 @@ class FlexlinkPlant(TableSlave):
 
     def step(self, current_time: float, step_size: float) -> None:
         self.core.step(self.tau, step_size)
+
+    @property
+    def sample_time(self) -> float:
+        """The outputs' time stamp: the plant's own time."""
+        return self.time
 
     @property
     def energy(self) -> float:
