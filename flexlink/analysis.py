@@ -411,7 +411,9 @@ def closed_loop_matrix(design: LoopDesign, master: str,
             nu += 1
     w = np.zeros((nu, ny))
     for conn in connections:
-        w[u_at[conn.target], y_at[conn.source]] = 1.0
+        # the time stamps (plant.sample_time, ...) are no signal of the linear loop
+        if conn.target in u_at and conn.source in y_at:
+            w[u_at[conn.target], y_at[conn.source]] = 1.0
     a = block_diag(*[blocks[n].a for n in names])
     b = block_diag(*[blocks[n].b for n in names])
     c = block_diag(*[blocks[n].c for n in names])
