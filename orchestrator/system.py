@@ -43,6 +43,8 @@ from .timegrid import experiment_problems
 
 __all__ = [
     "Connection",
+    "TIME_STAMP_INPUTS",
+    "drop_time_stamps",
     "InstanceSpec",
     "SystemSpec",
     "Binding",
@@ -484,6 +486,20 @@ def preset(
         "instances": instances,
         "connections": connections,
     })
+
+
+#: The inputs that take a time stamp (the observer's and the controllers').
+TIME_STAMP_INPUTS = ("theta_time", "state_time")
+
+
+def drop_time_stamps(spec: SystemSpec) -> SystemSpec:
+    """``spec`` without its time-stamp connections (changed in place, returned): the loop
+    as a system that does not wire them runs it, each FMU taking its inputs as of its
+    own time (the controllers' ``predict_steps`` and the observer's
+    ``prediction_estimator`` then decide the form)."""
+    spec.connections[:] = [c for c in spec.connections
+                           if c.target_variable not in TIME_STAMP_INPUTS]
+    return spec
 
 
 def parse_parameter_override(text: str) -> tuple[str, str, Any]:

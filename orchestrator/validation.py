@@ -16,7 +16,7 @@ from fmpy.model_description import ModelDescription
 
 from ..fmus.table import parameter_problems
 from .errors import AlgebraicLoopError, ConfigError, shown
-from .system import SystemSpec
+from .system import TIME_STAMP_INPUTS, SystemSpec
 
 __all__ = ["check_system", "evaluation_order", "feedthrough", "ParameterValidator"]
 
@@ -114,7 +114,9 @@ def check_system(spec: SystemSpec, descriptions: Mapping[str, ModelDescription],
         driven.setdefault(conn.target, conn.source)
     for name, by_name in variables.items():
         for var in by_name.values():
-            if var.causality == "input" and f"{name}.{var.name}" not in driven:
+            # a time stamp may stay open: the FMU then takes its input as of its own time
+            if (var.causality == "input" and f"{name}.{var.name}" not in driven
+                    and var.name not in TIME_STAMP_INPUTS):
                 problems.append(f"input {name}.{var.name} is not connected")
     if problems:
         raise ConfigError(problems)

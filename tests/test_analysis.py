@@ -19,7 +19,7 @@ from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.parameter_sets import VALIDATED_SETS, bind_set, validated_set
 from flexlink.orchestrator.schedules import GaussSeidel, Jacobi
-from flexlink.orchestrator.system import preset
+from flexlink.orchestrator.system import drop_time_stamps, preset
 
 from flexlink.analysis import (
     MASTERS,
@@ -48,7 +48,9 @@ def _dominant_mode(y: np.ndarray, h: float) -> complex:
 
 def _run(controller, states, modes, schedule, stop, parameter_set=None, fmu_cache=None,
          **observer):
-    spec = preset(controller, states, modes, step=STEP, stop=stop)
+    # without the time stamps: the FMUs' form is their switches' (prediction_estimator,
+    # predict_steps), as the analysis models it
+    spec = drop_time_stamps(preset(controller, states, modes, step=STEP, stop=stop))
     bind_set(spec, roles_of(spec), parameter_set)
     spec.instances["observer"].parameters.update(observer)
     paths = {k: cached_fmu(k, fmu_cache) for k in {i.fmu for i in spec.instances.values()}}

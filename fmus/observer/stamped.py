@@ -78,15 +78,16 @@ class MeasurementTimeline:
         """The estimate at the observer's time, given the measurement ``theta`` taken at
         ``stamp`` [s]; ``h`` [s]: the communication step (to count the lag in steps).
 
-        A measurement is used once; one more than :data:`MAX_LAG` steps late, or older
-        than the latest used, is ignored."""
+        A late measurement is used once; one more than :data:`MAX_LAG` steps late, or
+        older than the latest used, is ignored. One of the observer's time corrects the
+        prediction each time it is given (the latest value wins, as without stamps)."""
         core = self.core
+        lag = round((self.time - stamp) / h)
+        if lag == 0:  # again if set again: the correction follows the value, once per sample
+            core.correct(theta)
+            self.used, self.corrected = stamp, True
+            return core.estimate
         if stamp - self.used > 0.5 * h:  # a measurement not used yet
-            lag = round((self.time - stamp) / h)
-            if lag == 0:
-                core.correct(theta)
-                self.used, self.corrected = stamp, True
-                return core.estimate
             if 0 < lag <= len(self._steps):
                 self._correct_late(theta, lag)
                 self.used = stamp

@@ -91,7 +91,8 @@ def plant() -> dict:
     tips = np.array([link.tip(x) for x in states])
     out = dict(zip(PLANT_OUTPUTS[:6], states.T, strict=True))
     out.update(tip_deflection=tips[:, 0], tip_x=tips[:, 1], tip_y=tips[:, 2],
-               energy=np.array([link.energy(x) for x in states]))
+               energy=np.array([link.energy(x) for x in states]),
+               sample_time=t)  # the outputs' time stamp: the time they are for
     write_run("FlexlinkPlant", {"tau": tau}, out)
     return {"theta": states[:, 0], "tau": tau}
 
@@ -107,7 +108,9 @@ def controller(model: str) -> None:
         law.advance(float(t[k]), STEP, u[k])
         rows.append([law.outputs(float(t[k + 1]), u[k])[n] for n in names])
     rows = np.array(rows)
-    write_run(model, dict(zip(("theta", "q1", "theta_dot", "q1_dot"), u.T, strict=True)),
+    # no time stamp (-1): the states are taken as of the controller's time
+    inputs = dict(zip(("theta", "q1", "theta_dot", "q1_dot"), u.T, strict=True))
+    write_run(model, {**inputs, "state_time": np.full(len(t), -1.0)},
               dict(zip(names, rows.T, strict=True)))
 
 
@@ -122,8 +125,10 @@ def observer_run(signals: dict) -> None:
         est.predict(float(tau[k]), STEP)       # doStep: predict ...
         rows.append([*est.correct(float(theta[k])), est.innovation])  # ... theta_k held
     rows = np.array(rows)
-    write_run("FlexlinkObserver", {"theta": theta, "tau": tau},
-              dict(zip(OBSERVER_OUTPUTS, rows.T, strict=True)))
+    # no time stamp on theta (-1): taken as of the observer's time; the estimates are for it
+    write_run("FlexlinkObserver", {"theta": theta, "tau": tau,
+                                   "theta_time": np.full(len(t), -1.0)},
+              {**dict(zip(OBSERVER_OUTPUTS, rows.T, strict=True)), "estimate_time": t})
 
 
 def encoder_run(signals: dict) -> None:

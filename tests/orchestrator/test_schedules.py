@@ -17,7 +17,7 @@ from flexlink.orchestrator.schedules import (
     StepThenPass,
     schedule_named,
 )
-from flexlink.orchestrator.system import preset
+from flexlink.orchestrator.system import drop_time_stamps, preset
 
 
 class CountingObserver(Observer):
@@ -89,7 +89,7 @@ def test_an_extra_schedule_plugs_in(all_fmus):
 
 def test_jacobi_delays_the_torque_by_one_step(all_fmus):
     """Jacobi: the torque read at t_k is the CSMC's of the state read at t_k-1."""
-    spec = preset("csmc", "true", 1, stop=0.3)
+    spec = drop_time_stamps(preset("csmc", "true", 1, stop=0.3))  # no compensation
     result = CoSimulation(spec, all_fmus, schedule=Jacobi()).run()
     states = np.column_stack([result.column(f"plant.{n}")
                               for n in ("theta", "q1", "theta_dot", "q1_dot")])
@@ -220,12 +220,16 @@ def test_step_then_pass_on_true_states_is_the_gauss_seidel_loop(all_fmus):
     assert np.abs(ours.column("controller.tau")).max() > 10.0
 
 
-def test_step_then_pass_gives_the_observer_the_measurement_one_step_early(all_fmus):
-    """The observer steps t_k -> t_k+1 with theta(t_k+1): its doStep corrects the estimate
-    of t_k with it (the FMU reads no time stamp), predicts, and corrects again at t_k+1."""
+@pytest.mark.parametrize("stamped", [False, True])
+def test_step_then_pass_gives_the_observer_the_measurement_one_step_early(stamped, all_fmus):
+    """The observer steps t_k -> t_k+1 with theta(t_k+1). Without its time stamp the doStep
+    corrects the estimate of t_k with it, predicts, and corrects again at t_k+1; with it
+    the measurement waits for t_k+1: the current estimator of the Gauss-Seidel loop."""
     from flexlink.fmus.observer.luenberger import STARTUP_POLES, LuenbergerCore
 
     spec = preset("csmc", "observer", 1, stop=0.2)
+    if not stamped:
+        drop_time_stamps(spec)
     result = CoSimulation(spec, all_fmus, schedule=StepThenPass()).run()
     h = 1e-3
     theta, tau = result.column("plant.theta"), result.column("controller.tau")
@@ -233,7 +237,8 @@ def test_step_then_pass_gives_the_observer_the_measurement_one_step_early(all_fm
     core.start(h, startup=True)
     expected = [core.correct(theta[0]).copy()]
     for k in range(len(theta) - 1):
-        core.correct(theta[k + 1])  # the doStep's correction with the early measurement
+        if not stamped:
+            core.correct(theta[k + 1])  # the doStep's correction with the early measurement
         core.predict(tau[k], h, startup=(k + 1) * h < 0.02 - 1e-9)
         expected.append(core.correct(theta[k + 1]).copy())
     estimates = np.column_stack([result.column(f"observer.{n}") for n in

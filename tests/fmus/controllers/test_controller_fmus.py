@@ -30,12 +30,13 @@ def test_model_description_declares_feedthrough(controller):
     md = read_model_description(str(fmu))
     index = {v.name: v for v in md.modelVariables}
     deps = {out.variable.name: sorted(d.name for d in out.dependencies) for out in md.outputs}
-    assert deps["tau"] == sorted(STATES)
-    assert deps["s"] == ["theta", "theta_dot"]
+    # the time stamp of the states decides the state the law is taken at
+    assert deps["tau"] == sorted([*STATES, "state_time"])
+    assert deps["s"] == ["state_time", "theta", "theta_dot"]
     assert deps["phi"] == []
     if name == "fsmc":
-        assert deps["eta"] == ["theta"] and deps["w"] == []
-        assert deps["alpha"] == ["theta", "theta_dot"]
+        assert deps["eta"] == ["state_time", "theta"] and deps["w"] == []
+        assert deps["alpha"] == ["state_time", "theta", "theta_dot"]
         assert index["F3"].start == "7.5" and index["v2_enabled"].start == "false"
     else:
         assert index["F3"].start == "12.5" and index["eta"].start == "11"
@@ -53,7 +54,7 @@ def test_feedthrough_matches_behaviour(controller):
 
     Two states: inside the boundary layer (the torque depends on theta there) and
     in the reaching phase with s_n between the alpha-FIS centres (alpha has a slope).
-    Over both, every declared dependency shows.
+    Over both, every declared dependency on the states shows.
     """
     name, fmu = controller
     md = read_model_description(str(fmu))
@@ -75,7 +76,9 @@ def test_feedthrough_matches_behaviour(controller):
                     if after[out] != before[out]:
                         assert inp in declared[out], (out, inp)
                         seen[out].add(inp)
-        assert seen == declared
+        # unstamped (state_time < 0) the stamp changes nothing: declared for the stamped
+        # law, which is made once per sample (a superset there, as with predict_steps)
+        assert seen == {out: deps - {"state_time"} for out, deps in declared.items()}
         # The torque read at t_k is the core's, from the inputs set at t_k.
         x = tuple(bases[0].values())
         inst.set(**bases[0])

@@ -39,9 +39,12 @@ def test_validates_clean_with_string_parameter(observer_fmu):
     assert by_name["kind"].type == "String" and by_name["kind"].start == "luenberger"
     assert by_name["theta"].unit == "rad" and by_name["tau"].unit == "N.m"
     outputs = {o.variable.name: o for o in md.outputs}
-    assert set(outputs) == {*ESTIMATES, "innovation"}
-    for out in outputs.values():  # feedthrough from theta only, never from tau
-        assert [d.name for d in out.dependencies] == ["theta"]
+    assert set(outputs) == {*ESTIMATES, "innovation", "estimate_time"}
+    # the estimate time is the observer's own (no feedthrough); the rest feed through from
+    # theta and its time stamp, never from tau
+    assert [d.name for d in outputs.pop("estimate_time").dependencies] == []
+    for out in outputs.values():
+        assert [d.name for d in out.dependencies] == ["theta", "theta_time"]
 
 
 def test_estimate_at_a_point_uses_the_measurement_at_that_point(observer_fmu):
