@@ -447,9 +447,10 @@ def preset(
         ``plant.sample_time`` (no sensor instance). ``encoder``: an
         instance :data:`SENSOR_INSTANCE` of the encoder FMU between them
         (``plant.theta -> sensor.theta``, ``sensor.theta_measured ->
-        observer.theta``; the measurement has no time stamp); a controller on true
-        states still reads the plant. The controller reads its states' time stamp
-        (``observer.estimate_time`` or ``plant.sample_time``) with them.
+        observer.theta``, the stamp through it: ``sensor.measured_time ->
+        observer.theta_time``); a controller on true states still reads the plant.
+        The controller reads its states' time stamp (``observer.estimate_time`` or
+        ``plant.sample_time``) with them.
     """
     problems = []
     if controller not in CONTROLLERS:
@@ -465,15 +466,17 @@ def preset(
     instances = {"plant": {"fmu": "plant", "parameters": {"n_modes": plant_modes}}}
     measured = "plant.theta"
     connections = []
+    measured_time = "plant.sample_time"
     if sensor == "encoder":
         instances[SENSOR_INSTANCE] = {"fmu": "encoder", "parameters": {}}
         connections.append({"from": "plant.theta", "to": f"{SENSOR_INSTANCE}.theta"})
+        connections.append({"from": "plant.sample_time", "to": f"{SENSOR_INSTANCE}.theta_time"})
         measured = f"{SENSOR_INSTANCE}.theta_measured"
+        measured_time = f"{SENSOR_INSTANCE}.measured_time"
     instances["observer"] = {"fmu": "observer", "parameters": {}}
     instances["controller"] = {"fmu": controller, "parameters": {}}
-    if sensor == "ideal":
-        # the measurement's time stamp: the observer compensates the lag the master gives
-        connections.append({"from": "plant.sample_time", "to": "observer.theta_time"})
+    # the measurement's time stamp: the observer compensates the lag the master gives
+    connections.append({"from": measured_time, "to": "observer.theta_time"})
     connections += [
         {"from": measured, "to": "observer.theta"},
         {"from": "controller.tau", "to": "observer.tau"},
@@ -489,7 +492,7 @@ def preset(
 
 
 #: The inputs that take a time stamp (the observer's and the controllers').
-TIME_STAMP_INPUTS = ("theta_time", "state_time")
+TIME_STAMP_INPUTS = ("theta_time", "state_time")  # the encoder's input is theta_time too
 
 
 def drop_time_stamps(spec: SystemSpec) -> SystemSpec:

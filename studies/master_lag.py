@@ -1,12 +1,16 @@
 """One FMU set on every master schedule: the 8 loops against flexlink's Gauss-Seidel loop.
 
-Run: ``python studies/master_lag.py [--steps 0.001 0.0005 0.002] [--stop 5] [--json]``.
+Run: ``python studies/master_lag.py [--steps 0.001 0.0005 0.002] [--stop 5]
+[--observer NAME=VALUE ...] [--json]``.
 
 Each of the 8 loops (CSMC/FSMC x true/observer states x 1/2 plant modes, ideal
-sensor, the FMUs' own parameters: the paper design, no master-specific set) runs
-on flexlink's three schedules (Gauss-Seidel, Jacobi, step-then-pass) at each step,
-with the time stamps wired (the preset's). Each run is held against the
-Gauss-Seidel run of the same loop at the same step:
+sensor, the FMUs' own parameters but the observer's kind: the paper design, no
+master-specific set) runs on flexlink's three schedules (Gauss-Seidel, Jacobi,
+step-then-pass) at each step, with the time stamps wired (the preset's). The
+observer is the Kalman kind by default (on the test-bed model: its predictions
+see the second elastic mode, which the Luenberger kind's one-mode model does not,
+and a Jacobi master's step of delay is bridged by them). Each run is held against
+the Gauss-Seidel run of the same loop at the same step:
 
 - 2 % settling time within 2 %;
 - max |tip deflection| and max |torque| within 10 %;
@@ -28,7 +32,7 @@ from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.metrics import summarise
 from flexlink.orchestrator.schedules import schedule_named
-from flexlink.orchestrator.system import preset
+from flexlink.orchestrator.system import parse_parameter_override, preset
 
 SCHEDULES = ("gauss-seidel", "jacobi", "step-then-pass")
 LOOPS = [(c, s, m) for c in ("csmc", "fsmc") for s in ("true", "observer") for m in (1, 2)]
@@ -42,12 +46,16 @@ REST_FACTOR = 2.0
 QUIET = 0.05
 
 
+#: The observer's parameters of the one set (see the module notes).
+ONE_SET = {"kind": "kalman"}
+
+
 def run(loop: tuple[str, str, int], schedule: str, step: float, stop: float,
-        fmus: dict) -> dict:
+        fmus: dict, observer: dict | None = None) -> dict:
     """The summary of one loop on one schedule, with its final hub angle."""
     spec = preset(*loop, step=step, stop=stop)
-    observer = spec.instances["observer"]
-    observer.parameters.setdefault("communication_step", step)
+    spec.instances["observer"].parameters.update(
+        {"communication_step": step, **(ONE_SET if observer is None else observer)})
     result = CoSimulation(spec, fmus, schedule=schedule_named(schedule)).run()
     metrics = summarise(result, roles_of(spec), THETA_D) if result.values is not None else {}
     metrics["complete"] = result.complete
@@ -95,12 +103,13 @@ def cell(metrics: dict, missed: list[str]) -> str:
             f" {'ok' if not missed else ','.join(missed)}")
 
 
-def study(steps, stop: float) -> dict:
+def study(steps, stop: float, observer: dict | None = None) -> dict:
     fmus = {key: cached_fmu(key) for key in FMU_SPECS}
     table = {}
     for step in steps:
         for loop in LOOPS:
-            runs = {name: run(loop, name, step, stop, fmus) for name in SCHEDULES}
+            runs = {name: run(loop, name, step, stop, fmus, observer)
+                    for name in SCHEDULES}
             for name in SCHEDULES:
                 missed = [] if name == "gauss-seidel" else failures(runs[name],
                                                                     runs["gauss-seidel"])
@@ -113,9 +122,18 @@ def main() -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=float, nargs="+", default=[1e-3, 0.5e-3, 2e-3])
     parser.add_argument("--stop", type=float, default=5.0)
+    parser.add_argument("--observer", nargs="*", metavar="NAME=VALUE", default=None,
+                        help="the observer's parameters instead of the one set's "
+                             "(kind=kalman); values read as TOML")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
     args = parser.parse_args()
-    table = study(args.steps, args.stop)
+    observer = None
+    if args.observer is not None:
+        observer = {}
+        for text in args.observer:
+            _, name, value = parse_parameter_override(f"observer.{text}")
+            observer[name] = value
+    table = study(args.steps, args.stop, observer)
     if args.json:
         print(json.dumps([{"step": step, "loop": list(loop), "schedule": name,
                            "metrics": metrics, "missed": missed}

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from flexlink.fmus.build import FMU_SPECS
 from flexlink.orchestrator.master import CoSimulation
-from flexlink.orchestrator.system import preset
+from flexlink.orchestrator.system import TIME_STAMP_INPUTS, drop_time_stamps, preset
 
 from flexlink.export import (
     read_reference_run,
@@ -47,8 +47,11 @@ def test_reference_run_layout_and_rerun(reference_dir, all_fmus, descriptions, k
     assert (run.stop_time, run.step_size) == (5.0, 1e-3)
     assert len(run.inputs) == len(run.reference) == 5001
     np.testing.assert_allclose(run.inputs["time"], np.arange(5001) * 1e-3, rtol=0, atol=1e-15)
-    # the inputs exercise the FMU: something moves after the controller switches on
-    assert all(np.ptp(run.inputs[n]) > 0 for n in run.input_names)
+    # the inputs exercise the FMU: something moves after the controller switches on; the
+    # time stamps stay open (-1: the cross-check convention holds the inputs of t_k)
+    stamps = [n for n in run.input_names if n in TIME_STAMP_INPUTS]
+    assert all(np.ptp(run.inputs[n]) > 0 for n in run.input_names if n not in stamps)
+    assert all(np.all(run.inputs[n] == -1.0) for n in stamps)
     first = run.output_names[0]
     assert np.ptp(run.reference[first]) > 1e-3
     # A fresh instance reproduces its reference (deterministic: bit for bit here;
@@ -258,18 +261,22 @@ def test_libcosim_in_a_c_program_runs_the_ssp_with_no_environment_lines(ssp_case
     np.testing.assert_array_equal(got, want[1:])
 
 
-def test_jacobi_delay_destabilises_the_loop_at_1ms(all_fmus):
-    """Why the SSP case runs at 0.5 ms: at 1 ms the torque delay of a parallel master
-    makes the FSMC loop diverge (measured peak torque 4.4 kN m against 67 N m)."""
+def test_jacobi_delay_destabilises_the_loop_at_1ms_unless_the_stamps_show_it(all_fmus):
+    """At 1 ms the torque delay of a parallel master makes the FSMC loop diverge when the
+    FMUs cannot see it (no time stamps: measured peak torque 4.4 kN m against 67 N m);
+    with the stamps the controller predicts over it and the peak is the Gauss-Seidel
+    loop's within 10 % (measured 64.0 against 66.8 N m)."""
     from flexlink.export import simulate_jacobi
 
     spec = preset("fsmc", "true", 2, step=1e-3, stop=0.5)
     gauss_seidel = CoSimulation(spec, all_fmus).run()
-    jacobi = simulate_jacobi(spec, all_fmus)
+    blind = simulate_jacobi(drop_time_stamps(preset("fsmc", "true", 2, step=1e-3, stop=0.5)),
+                            all_fmus)
+    stamped = simulate_jacobi(spec, all_fmus)
     peak_gs = np.abs(gauss_seidel.column("controller.tau")).max()
-    peak_j = np.abs(jacobi.column("controller.tau")).max()
     assert peak_gs < 100.0
-    assert peak_j > 10 * peak_gs
+    assert np.abs(blind.column("controller.tau")).max() > 10 * peak_gs
+    assert np.abs(stamped.column("controller.tau")).max() == pytest.approx(peak_gs, rel=0.10)
 
 
 # ------------------------------------------------------------------- CLI
@@ -356,7 +363,13 @@ def test_an_ssp_with_the_encoder_runs_in_fmpy_as_on_flexlinks_jacobi_schedule(al
     want = simulate_jacobi(spec, all_fmus, initial_exchange=False)
     measured = got.column("sensor.theta_measured")
     assert np.ptp(measured) > 5 * 2 * np.pi / 1024  # the link moved by counts
-    _assert_close(got, want, want.columns, (slice(None), slice(1, None)), 0.0)
+    # the time stamps are each master's own sum of steps (equal to rounding), the rest bit
+    # for bit
+    stamps = [c for c in want.columns
+              if c.endswith(("sample_time", "estimate_time", "measured_time"))]
+    _assert_close(got, want, [c for c in want.columns if c not in stamps],
+                  (slice(None), slice(1, None)), 0.0)
+    _assert_close(got, want, stamps, (slice(None), slice(1, None)), 1e-12)
 
 
 def test_a_reference_for_a_non_default_stop_reads_back_as_written(all_fmus, tmp_path):

@@ -70,6 +70,11 @@ _INPUT_SOURCES = {
     "observer": {"theta": "plant.theta", "tau": "controller.tau"},
     "encoder": {"theta": "plant.theta"},
 }
+#: The time-stamp inputs a reference run leaves without a stamp (-1): in the cross-check
+#: convention the inputs of t_k are held over the step whose outputs are recorded at
+#: t_k+1, and the FMU takes them as of its own time, as a host that has no stamps does.
+_UNSTAMPED = {"csmc": ("state_time",), "fsmc": ("state_time",), "observer": ("theta_time",),
+              "encoder": ("theta_time",)}
 
 
 @dataclass
@@ -188,7 +193,7 @@ def reference_inputs(
         states of the plant in the closed loop with that controller (preset
         ``states="true"``, two modes, flexlink's Gauss-Seidel master); the observer
         gets ``theta`` and ``tau`` of the FSMC loop on true states, the encoder
-        that ``theta``.
+        that ``theta``. The time-stamp inputs are -1 (no stamp).
     """
     if key == "plant":
         from flexlink.orchestrator.timegrid import communication_points
@@ -201,8 +206,10 @@ def reference_inputs(
         raise ValueError(f"unknown FMU {key!r}: allowed are plant, {', '.join(_INPUT_SOURCES)}")
     result = _closed_loop(_LOOP_OF[key], step, stop, loop_fmus, recordings)
     sources = _INPUT_SOURCES[key]
-    return _structured(["time", *sources],
-                       [result.time, *[result.column(src) for src in sources.values()]])
+    unstamped = _UNSTAMPED.get(key, ())
+    return _structured(["time", *sources, *unstamped],
+                       [result.time, *[result.column(src) for src in sources.values()],
+                        *[np.full(len(result.time), -1.0) for _ in unstamped]])
 
 
 def rerun_reference(

@@ -6,6 +6,10 @@ model. ``theta_measured`` declares the ``theta`` feedthrough whatever
 ``delay_steps`` is (with a delay it does not use the current input; declaring it
 costs nothing on a Gauss-Seidel master and keeps the model description fixed).
 
+Time stamps: ``measured_time`` passes on the ``theta_time`` of the sample it
+delivers (the plant's ``sample_time``, one step older with ``delay_steps = 1``), so
+the observer sees how late the measurement reaches it on any master.
+
 The noise of sample ``k`` is a function of ``seed`` and ``k`` only (:mod:`.noise`):
 the same seed gives the same outputs bit for bit, whatever the master reads or
 sets between steps, after ``fmi2Reset``, and after restoring an FMU state.
@@ -29,9 +33,15 @@ _INT32_MAX = 2**31 - 1
 
 VARIABLES = (
     Variable("theta", "input", 0.0, "True hub angle at the communication point", "rad"),
+    Variable("theta_time", "input", -1.0,
+             "Time stamp of theta: the time it is for (the plant's sample_time); negative: "
+             "none", "s"),
     Variable("theta_measured", "output", 0.0,
              "Measured hub angle: quantised, plus bias and noise, delivered after delay_steps",
              "rad", depends_on=("theta",)),
+    Variable("measured_time", "output", -1.0,
+             "Time stamp of theta_measured: the time its true angle was taken (theta_time "
+             "of the sample it delivers)", "s", depends_on=("theta_time",)),
     Variable("counts_per_revolution", "parameter", 4096,
              "Encoder counts per revolution N (resolution 2 pi / N; 0: no quantisation)",
              type="Integer", min=0, max=MAX_COUNTS),
@@ -86,8 +96,20 @@ class FlexlinkEncoder(TableSlave):
             raise FmuError(f"input theta = {self.theta!r} at t = {self.time:.9g} s: "
                            "must be finite")
 
+    #: ``theta_time`` of the sample a delayed encoder holds.
+    _held_time = -1.0
+
+    @property
+    def measured_time(self) -> float:
+        """The stamp of the measurement delivered: that of the input it was acquired from."""
+        core = getattr(self, "core", None)
+        return self._held_time if core is not None and core._held is not None \
+            else self.theta_time
+
     def refresh_outputs(self) -> None:
         self.theta_measured = self.core.output(self.theta)
 
     def step(self, current_time: float, step_size: float) -> None:
+        if self.core.delay_steps:
+            self._held_time = self.theta_time
         self.core.advance(self.theta)

@@ -139,7 +139,10 @@ def encoder_run(signals: dict) -> None:
     q = 2.0 * math.pi / 4096
     counted = np.floor(theta / q + 0.5) * q
     out = np.concatenate([counted[:1], counted[:-1]])
-    write_run("FlexlinkEncoder", {"theta": theta}, {"theta_measured": out})
+    # no time stamp on theta (-1): none passed on either
+    none = np.full(len(theta), -1.0)
+    write_run("FlexlinkEncoder", {"theta": theta, "theta_time": none},
+              {"theta_measured": out, "measured_time": none})
 
 
 # ------------------------------------------------------------- closed-loop figures

@@ -39,9 +39,11 @@ def test_model_description(encoder_fmu):
     assert md.coSimulation.modelIdentifier == "FlexlinkEncoder"
     by_name = {v.name: v for v in md.modelVariables}
     assert by_name["theta"].causality == "input" and by_name["theta"].unit == "rad"
-    [out] = md.outputs
+    out, stamp = md.outputs
     assert out.variable.name == "theta_measured"
     assert [d.name for d in out.dependencies] == ["theta"]
+    assert stamp.variable.name == "measured_time"
+    assert [d.name for d in stamp.dependencies] == ["theta_time"]
     ranges = {n: (v.type, v.start, v.min, v.max) for n, v in by_name.items()
               if v.causality == "parameter"}
     assert ranges["counts_per_revolution"] == ("Integer", "4096", "0", str(2**30))
@@ -49,6 +51,22 @@ def test_model_description(encoder_fmu):
     assert ranges["seed"] == ("Integer", "0", "0", str(2**31 - 1))
     assert ranges["delay_steps"] == ("Integer", "0", "0", "1")
     assert float(ranges["bias"][2]) == -math.pi and float(ranges["bias"][3]) == math.pi
+
+
+@pytest.mark.covers("FlexlinkEncoder.measured_time")
+@pytest.mark.parametrize("delay", [0, 1])
+def test_the_stamp_passed_on_is_that_of_the_sample_delivered(encoder_fmu, delay):
+    """measured_time is the theta_time of the input the delivered count was taken from:
+    the current one, or with delay_steps = 1 the one of the step before (the first at
+    the start)."""
+    with instance(encoder_fmu, "enc", delay_steps=delay) as enc:
+        stamps = []
+        for k in range(6):
+            enc.set(theta=0.01 * k, theta_time=k * STEP)
+            stamps.append(enc.get("measured_time")[0])
+            enc.slave.doStep(k * STEP, STEP)
+    expected = [max(k - delay, 0) * STEP for k in range(6)]
+    np.testing.assert_allclose(stamps, expected, rtol=0, atol=1e-15)
 
 
 def test_the_fmu_measures_as_its_core_does_bit_for_bit(encoder_fmu):
