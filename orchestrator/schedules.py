@@ -266,6 +266,12 @@ class StepThenPass(Schedule):
     back to the plant) hold the value of ``t_k``: no connection is late. At the
     start the exchange is :class:`GaussSeidel`'s; from then on the inputs are set
     while stepping, and :meth:`exchange` only hands over the row read then.
+
+    Parameters
+    ----------
+    order : sequence of str, optional
+        Step the instances in this order instead (CoFmuPy steps the FMUs of a loop
+        in the order of a Python set: any order may meet a user).
     """
 
     name = "step-then-pass"
@@ -273,7 +279,15 @@ class StepThenPass(Schedule):
     #: The row being read while stepping (the next point's).
     _next: np.ndarray | None = None
 
+    def __init__(self, order: Sequence[str] | None = None) -> None:
+        self._order = list(order) if order is not None else None
+
     def order(self, spec, descriptions, sources=()):
+        if self._order is not None:
+            if sorted(self._order) != sorted(spec.instances):
+                raise ValueError(f"step-then-pass order = {self._order!r}: must name each "
+                                 f"instance once ({', '.join(spec.instances)})")
+            return [*sources, *self._order]
         return [*sources, *evaluation_order(spec, descriptions, ignore=sources)]
 
     def bind(self, ports):
