@@ -84,7 +84,7 @@ def scenario_options(command: Callable) -> Callable:
                      help="The controllers' and observer's constants: 'robust' holds over "
                           "E 0.8-1.2x and payload 0.25-2x, 'paper' is Chalhoub et al.'s "
                           f"(default: the --config file's design, else {DEFAULT_DESIGN} at "
-                          f"1 ms on either master, {FALLBACK_DESIGN} at other steps)."),
+                          f"1 ms on any master, {FALLBACK_DESIGN} at other steps)."),
         click.option("--param", "params", multiple=True, metavar="INSTANCE.NAME=VALUE",
                      help="Set a parameter of an instance (repeatable)."),
         click.option("--config", "config", type=click.Path(path_type=Path), default=None,

@@ -214,7 +214,8 @@ DESIGNS: dict[str, Design] = {
         {"csmc": dict(_ROBUST_LAW), "fsmc": dict(_ROBUST_LAW),
          "observer": {"flex_pole_re": -78.0, "flex_pole_im": 386.7, "rigid_pole_1": -52.8,
                       "rigid_pole_2": -60.4}},
-        DEFAULT_ENVELOPE, ("gauss-seidel", "jacobi"), (1e-3,),
+        # step-then-pass runs the Gauss-Seidel loop (the time stamps), so its gains
+        DEFAULT_ENVELOPE, ("gauss-seidel", "jacobi", "step-then-pass"), (1e-3,),
         per_master={"jacobi": {
             "csmc": dict(_ROBUST_JACOBI_LAW), "fsmc": dict(_ROBUST_JACOBI_LAW),
             "observer": {"flex_pole_re": -196.5, "flex_pole_im": 679.0,

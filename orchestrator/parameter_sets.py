@@ -53,7 +53,7 @@ class ParameterSet:
     Attributes
     ----------
     master : str
-        ``gauss-seidel`` or ``jacobi``.
+        ``gauss-seidel``, ``jacobi`` or ``step-then-pass``.
     step : float
         Communication step [s].
     parameters : dict
@@ -73,6 +73,15 @@ VALIDATED_SETS: tuple[ParameterSet, ...] = (
     ParameterSet("gauss-seidel", 1e-3, {},
                  "the paper's step: tests/test_cli.py, tests/fmus/observer/test_closed_loop.py"),
     ParameterSet("gauss-seidel", 0.5e-3, {}, "tests/orchestrator/test_master.py"),
+    # Stepped in the order of the feedthrough, each FMU passing its outputs on at once, no
+    # connection is late, and the time stamps show the observer its measurement one step
+    # early: the loop is the Gauss-Seidel one (bit for bit on true states with the CSMC and
+    # with the robust design on the default loop).
+    ParameterSet("step-then-pass", 1e-3, {},
+                 "tests/orchestrator/test_schedules.py, tests/orchestrator/test_time_stamps.py; "
+                 "studies/master_lag.py: all 8 loops within the bands of the Gauss-Seidel loop"),
+    ParameterSet("step-then-pass", 0.5e-3, {}, "studies/master_lag.py: all 8 loops within the "
+                                               "bands of the Gauss-Seidel loop"),
     ParameterSet(
         "jacobi", 1e-3,
         {"observer": {"prediction_estimator": True, "flex_pole_re": -197.0,

@@ -169,8 +169,8 @@ def test_the_robust_design_is_the_default_at_1_ms_on_either_master():
     spec, _ = build_system(ScenarioOptions(master="jacobi", step=2e-3, design="robust"),
                            warn=warnings.append)
     assert spec.design == "robust"
-    assert ("the robust design is validated on the gauss-seidel, jacobi master at 0.001 s "
-            "only, not on the jacobi master at 0.002 s") in warnings
+    assert ("the robust design is validated on the gauss-seidel, jacobi, step-then-pass master "
+            "at 0.001 s only, not on the jacobi master at 0.002 s") in warnings
 
 
 @pytest.mark.parametrize("states", ["true", "observer"])

@@ -94,3 +94,22 @@ def test_one_fmu_set_runs_the_default_loop_alike_on_each_schedule(schedule, gaus
     assert abs(result.column("plant.theta")[-1] - ref_run.column("plant.theta")[-1]) < 1e-3
     ratio = ours["rms_torque_at_rest"] / reference["rms_torque_at_rest"]
     assert 0.5 <= ratio <= 2.1, ratio
+
+
+def test_step_then_pass_runs_the_robust_default_job_of_gauss_seidel(all_fmus):
+    """The default job (robust design, FSMC on the observer, two modes, 1 ms) on the
+    step-then-pass schedule is the Gauss-Seidel run bit for bit: what validates its
+    parameter set (the FMUs' defaults) and the robust design on it."""
+    from flexlink.designs import DESIGNS, apply_design
+
+    def run(schedule):
+        spec = preset("fsmc", "observer", 2, step=STEP, stop=1.0)
+        apply_design(spec, DESIGNS["robust"], schedule)
+        return CoSimulation(spec, all_fmus, schedule=schedule_named(schedule)).run()
+
+    ours, gauss_seidel = run("step-then-pass"), run("gauss-seidel")
+    assert ours.complete and ours.columns == gauss_seidel.columns
+    np.testing.assert_array_equal(ours.values, gauss_seidel.values)
+    assert np.abs(ours.column("controller.tau")).max() > 10.0
+    assert validated_set("step-then-pass", STEP) is not None
+    assert DESIGNS["robust"].validated_for("step-then-pass", STEP)
