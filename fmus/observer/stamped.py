@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from operator import attrgetter
 
 import numpy as np
 
@@ -62,10 +63,10 @@ class MeasurementTimeline:
         #: ``(time, core state before the step, tau, h, startup)`` of the latest steps.
         self._steps: deque = deque(maxlen=MAX_LAG)
         self._snapshot = tuple(core.SNAPSHOT)
+        self._get = attrgetter(*self._snapshot)  # one call per step on the hot path
 
     def _state(self) -> tuple:
-        core = self.core
-        return tuple(getattr(core, name) for name in self._snapshot)
+        return self._get(self.core)
 
     def _restore(self, state: tuple) -> None:
         self.core.__dict__.update(zip(self._snapshot, state, strict=True))
