@@ -104,13 +104,20 @@ class Port:
             return _nothing
         write, view = self.participant.writer([name for name, _, _ in entries])
         columns = [column for _, column, _ in entries]
-        # The cheapest copy for the shape of the columns (one, a run, any): a
+        # The cheapest copy for the shape of the columns (one, two, a run, any): a
         # per-step ``np.take`` through numpy's wrapper costs ten times a scalar copy.
         if len(columns) == 1:
             column = columns[0]
 
             def set_from(row: np.ndarray) -> None:
                 view[0] = row[column]
+                write()
+        elif len(columns) == 2:  # a value and its time stamp
+            first, second = columns
+
+            def set_from(row: np.ndarray) -> None:
+                view[0] = row[first]
+                view[1] = row[second]
                 write()
         elif columns == list(range(columns[0], columns[0] + len(columns))):
             run = slice(columns[0], columns[0] + len(columns))

@@ -120,11 +120,12 @@ VARIABLES = (
              depends_on=_FEEDTHROUGH),
     Variable("q1_dot_hat", "output", 0.5, "Estimated rate of q1", "m/s",
              depends_on=_FEEDTHROUGH),
-    Variable("innovation", "output", 0.0, "Measured minus predicted hub angle", "rad",
-             depends_on=_FEEDTHROUGH),
+    # beside the estimates: a master copies the five to the controller as one run
     Variable("estimate_time", "output", 0.0,
              "Time stamp of the estimates: the time they are for (the observer's time)", "s",
              depends_on=()),
+    Variable("innovation", "output", 0.0, "Measured minus predicted hub angle", "rad",
+             depends_on=_FEEDTHROUGH),
     Variable("kind", "parameter", "luenberger",
              "Observer kind: 'luenberger' (default), 'kalman' (on the test-bed model) or "
              "'sliding-mode' (the paper's)", type="String"),

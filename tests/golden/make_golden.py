@@ -128,7 +128,8 @@ def observer_run(signals: dict) -> None:
     # no time stamp on theta (-1): taken as of the observer's time; the estimates are for it
     write_run("FlexlinkObserver", {"theta": theta, "tau": tau,
                                    "theta_time": np.full(len(t), -1.0)},
-              {**dict(zip(OBSERVER_OUTPUTS, rows.T, strict=True)), "estimate_time": t})
+              {**dict(zip(OBSERVER_OUTPUTS[:4], rows.T[:4], strict=True)), "estimate_time": t,
+               "innovation": rows.T[4]})
 
 
 def encoder_run(signals: dict) -> None:
