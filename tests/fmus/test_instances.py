@@ -31,21 +31,25 @@ def _states(t: float, scale: float) -> list[float]:
             scale * math.cos(5 * t), scale * 0.03 * math.cos(30 * t)]
 
 
-#: Per FMU: two parameter sets and two input histories (instance A, instance B).
+#: Per FMU: two parameter sets and two input histories (instance A, instance B). The time
+#: stamps: A's inputs are of its own time, B's one step late (its hidden state then holds
+#: the late measurement's correction or the controller's prediction too).
 CASES = {
     "plant": (({"n_modes": 2}, lambda t: [paper_like_torque(t)]),
               ({"n_modes": 1, "payload_mass": 2.0}, lambda t: [-0.5 * paper_like_torque(t)])),
-    "csmc": (({}, lambda t: _states(t, 1.0)),
-             ({"theta_d": 1.0}, lambda t: _states(t, -0.5))),
-    "fsmc": (({}, lambda t: _states(t, 1.0)),
-             ({"theta_d": 1.2, "v2_enabled": True}, lambda t: _states(t, 0.7))),
-    "observer": (({}, lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t)]),
+    "csmc": (({}, lambda t: [*_states(t, 1.0), t]),
+             ({"theta_d": 1.0}, lambda t: [*_states(t, -0.5), max(t - STEP, 0.0)])),
+    "fsmc": (({}, lambda t: [*_states(t, 1.0), t]),
+             ({"theta_d": 1.2, "v2_enabled": True},
+              lambda t: [*_states(t, 0.7), max(t - STEP, 0.0)])),
+    "observer": (({}, lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), t]),
                  ({"theta_hat_start": 0.0, "flex_pole_re": -200.0},
-                  lambda t: [-0.05 * math.sin(8 * t), -1.0 * math.cos(3 * t)])),
+                  lambda t: [-0.05 * math.sin(8 * t), -1.0 * math.cos(3 * t),
+                             max(t - STEP, 0.0)])),
     # B's hidden state is the noise's sample index and the delayed acquisition
-    "encoder": (({}, lambda t: [1.2 * math.sin(3 * t)]),
+    "encoder": (({}, lambda t: [1.2 * math.sin(3 * t), t]),
                 ({"counts_per_revolution": 1024, "noise_std": 1e-3, "seed": 9, "delay_steps": 1},
-                 lambda t: [-0.8 * math.sin(5 * t)])),
+                 lambda t: [-0.8 * math.sin(5 * t), t])),
 }
 
 

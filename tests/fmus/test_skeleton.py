@@ -177,12 +177,13 @@ def test_outputs_stay_readable_after_terminate(plant_fmu):
 def _inputs_of(key: str):
     if key == "plant":
         return lambda t: [paper_like_torque(t)]
+    # the time stamps one step late: the hidden state holds the compensation too
     if key == "observer":
-        return lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t)]
+        return lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), max(t - STEP, 0)]
     if key == "encoder":
-        return lambda t: [0.2 * math.sin(5 * t)]
+        return lambda t: [0.2 * math.sin(5 * t), t]
     return lambda t: [0.2 * math.sin(5 * t), 1e-3 * math.sin(30 * t), math.cos(5 * t),
-                      0.03 * math.cos(30 * t)]
+                      0.03 * math.cos(30 * t), max(t - STEP, 0.0)]
 
 
 #: A first run with other parameters than the run that is compared.
@@ -293,7 +294,7 @@ def test_the_control_law_runs_once_per_sample(monkeypatch, key):
     for k in range(n):
         drift += slave.time != k * STEP
         slave.set_real([index[s] for s in ("theta", "q1", "theta_dot", "q1_dot")],
-                       inputs_of(k * STEP))
+                       inputs_of(k * STEP)[:4])  # no time stamp
         slave.get_real([index["tau"]])
         slave.do_step(k * STEP, STEP)
     assert drift > 100  # the times really differ (a float-equality cache would miss)
@@ -312,7 +313,7 @@ def test_the_observer_corrects_once_per_sample(monkeypatch):
     n, inputs_of = 500, _inputs_of("observer")
     out = [index[e] for e in ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")]
     for k in range(n):
-        theta, tau = inputs_of(k * STEP)
+        theta, tau, _ = inputs_of(k * STEP)  # no time stamp
         slave.set_real([index["theta"]], [theta])
         slave.get_real(out)
         slave.set_real([index["tau"]], [tau])
