@@ -149,7 +149,8 @@ def test_every_bad_argument_is_named_at_once(cache):
     with pytest.raises(flexlink.ConfigError) as caught:
         flexlink.simulate(plant_modes=3, master="euler", theta_d="x")
     assert len(caught.value.problems) == 3
-    assert "master='euler': allowed: 'gauss-seidel', 'jacobi'" in caught.value.problems
+    assert ("master='euler': allowed: 'gauss-seidel', 'jacobi', 'step-then-pass'"
+            in caught.value.problems)
 
 
 def test_a_sweep_of_two_points_has_the_rows_of_two_simulations(cache):

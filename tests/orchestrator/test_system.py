@@ -77,10 +77,12 @@ _WITHOUT_SENSOR = {
                   "observer": {"fmu": "observer", "parameters": {}},
                   "controller": {"fmu": "fsmc", "parameters": {}}},
     "connections": [{"from": a, "to": b} for a, b in (
+        ("plant.sample_time", "observer.theta_time"),
         ("plant.theta", "observer.theta"), ("controller.tau", "observer.tau"),
         ("controller.tau", "plant.tau"), ("observer.theta_hat", "controller.theta"),
         ("observer.q1_hat", "controller.q1"), ("observer.theta_dot_hat", "controller.theta_dot"),
-        ("observer.q1_dot_hat", "controller.q1_dot"))],
+        ("observer.q1_dot_hat", "controller.q1_dot"),
+        ("observer.estimate_time", "controller.state_time"))],
 }
 
 
@@ -99,10 +101,14 @@ def test_the_encoder_sits_between_the_plant_and_the_observer(descriptions, state
     assert not any(t == "observer.theta" and s != "sensor.theta_measured" for s, t in pairs)
     # a controller on true states still reads the plant; everything else as without it
     assert (("plant.theta", "controller.theta") in pairs) == (states == "true")
+    # the time stamp goes through the sensor with the measurement
+    assert {("plant.sample_time", "sensor.theta_time"),
+            ("sensor.measured_time", "observer.theta_time")} <= pairs
     ideal = {(c.source, c.target) for c in preset("csmc", states, 1).connections}
-    assert pairs - {("plant.theta", "sensor.theta"), ("sensor.theta_measured",
-                                                     "observer.theta")} == ideal - {
-        ("plant.theta", "observer.theta")}
+    assert pairs - {("plant.theta", "sensor.theta"), ("sensor.theta_measured", "observer.theta"),
+                    ("plant.sample_time", "sensor.theta_time"),
+                    ("sensor.measured_time", "observer.theta_time")} == ideal - {
+        ("plant.theta", "observer.theta"), ("plant.sample_time", "observer.theta_time")}
     check_system(spec, descriptions)
     assert evaluation_order(spec, descriptions)[:3] == ["plant", "sensor", "observer"]
 
@@ -188,7 +194,8 @@ def test_declared_feedthrough_read_from_model_descriptions(descriptions):
     assert set(feedthrough(descriptions["plant"]).values()) == {()}
     assert "theta" in feedthrough(descriptions["observer"])["theta_hat"]
     assert "tau" not in feedthrough(descriptions["observer"])["theta_hat"]
-    assert set(feedthrough(descriptions["csmc"])["tau"]) == {"theta", "q1", "theta_dot", "q1_dot"}
+    assert set(feedthrough(descriptions["csmc"])["tau"]) == {"theta", "q1", "theta_dot", "q1_dot",
+                                                            "state_time"}
 
 
 @pytest.mark.parametrize("states", ["observer", "true"])
