@@ -30,6 +30,16 @@ MASTER_TEXT = {
         "(`flexlink cosim run`). A Jacobi master (libcosim, fmpy's `simulate_ssp`) runs a "
         "different loop with this package: export with `--master jacobi` for it."
     ),
+    "step-then-pass": (
+        "a **step-then-pass** master: the FMUs step one after the other in the order of "
+        "their declared direct feedthrough (plant -> observer -> controller), each passing "
+        "its outputs on as soon as it has stepped (CoFmuPy's Gauss-Seidel, whose order "
+        "within the loop may be another). The time stamps the SSP wires (`plant.sample_time`, "
+        "`observer.estimate_time`) show the observer its measurement one step early, and it "
+        "waits for that time: the loop is flexlink's Gauss-Seidel one. An order that steps "
+        "the controller before the plant applies each torque a step early, which the stamps "
+        "do not show: the loop then fails."
+    ),
 }
 
 _FMPY_SNIPPET = '''```python
