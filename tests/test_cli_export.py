@@ -6,6 +6,7 @@ import hashlib
 import re
 import sys
 import sysconfig
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -273,3 +274,22 @@ def test_export_into_a_read_only_file_system_is_exit_2(all_fmus, tmp_path, monke
                                        "--master", "gauss-seidel", "--step", "5e-4"])
     assert result.exit_code == 2, result.output
     assert "cannot be written (Read-only file system)" in result.stderr
+
+
+def test_a_step_then_pass_export_binds_no_master_specific_set(fmu_cache, tmp_path, monkeypatch):
+    """``--master step-then-pass`` (CoFmuPy's Gauss-Seidel): the FMUs' defaults, the stamps
+    wired, and a README that says what the master does and where it fails."""
+    monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
+    out = tmp_path / "export"
+    result = CliRunner().invoke(main, ["export", str(out), "--master", "step-then-pass",
+                                       "--states", "true"])
+    assert result.exit_code == 0, result.output
+    assert _bindings(out / "flexlink.ssp") == {"plant.n_modes": 2,
+                                               "observer.communication_step": 1e-3}
+    readme = (out / "README.md").read_text()
+    assert "is for a **step-then-pass** master" in readme
+    assert "applies each torque a step early" in readme
+    with zipfile.ZipFile(out / "flexlink.ssp") as zf:
+        ssd = zf.read("SystemStructure.ssd").decode()
+    assert ('startElement="plant" startConnector="sample_time" endElement="controller" '
+            'endConnector="state_time"') in ssd
