@@ -482,6 +482,11 @@ def preset(
         {"from": "controller.tau", "to": "observer.tau"},
         {"from": "controller.tau", "to": "plant.tau"},
     ]
+    # the torque's stamp to the plant, and how early the plant applies it back
+    connections += [{"from": "controller.tau_time", "to": "plant.tau_time"},
+                    {"from": "plant.torque_lead", "to": "controller.torque_lead"},
+                    {"from": "controller.tau_time", "to": "observer.tau_time"},
+                    {"from": "plant.torque_lead", "to": "observer.torque_lead"}]
     connections += [{"from": src, "to": f"controller.{dst}"}
                     for dst, src in _STATE_WIRING[states].items()]
     return parse_system({
@@ -492,7 +497,7 @@ def preset(
 
 
 #: The inputs that take a time stamp (the observer's and the controllers').
-TIME_STAMP_INPUTS = ("theta_time", "state_time")  # the encoder's input is theta_time too
+TIME_STAMP_INPUTS = ("theta_time", "state_time", "tau_time", "torque_lead")
 
 
 def drop_time_stamps(spec: SystemSpec) -> SystemSpec:

@@ -73,8 +73,10 @@ _INPUT_SOURCES = {
 #: The time-stamp inputs a reference run leaves without a stamp (-1): in the cross-check
 #: convention the inputs of t_k are held over the step whose outputs are recorded at
 #: t_k+1, and the FMU takes them as of its own time, as a host that has no stamps does.
-_UNSTAMPED = {"csmc": ("state_time",), "fsmc": ("state_time",), "observer": ("theta_time",),
-              "encoder": ("theta_time",)}
+_UNSTAMPED = {"csmc": ("state_time", "torque_lead"), "fsmc": ("state_time", "torque_lead"),
+              "observer": ("theta_time", "tau_time", "torque_lead"), "encoder": ("theta_time",)}
+#: Their values: no stamp (-1), no lead (0).
+_UNSTAMPED_VALUE = {"torque_lead": 0.0}
 
 
 @dataclass
@@ -200,8 +202,9 @@ def reference_inputs(
         from flexlink.profiles import paper_like_torque
 
         times = communication_points(step, stop)
-        return _structured(["time", "tau"],
-                           [times, np.array([paper_like_torque(float(t)) for t in times])])
+        return _structured(["time", "tau", "tau_time"],
+                           [times, np.array([paper_like_torque(float(t)) for t in times]),
+                            np.full(len(times), -1.0)])
     if key not in _INPUT_SOURCES:
         raise ValueError(f"unknown FMU {key!r}: allowed are plant, {', '.join(_INPUT_SOURCES)}")
     result = _closed_loop(_LOOP_OF[key], step, stop, loop_fmus, recordings)
@@ -209,7 +212,8 @@ def reference_inputs(
     unstamped = _UNSTAMPED.get(key, ())
     return _structured(["time", *sources, *unstamped],
                        [result.time, *[result.column(src) for src in sources.values()],
-                        *[np.full(len(result.time), -1.0) for _ in unstamped]])
+                        *[np.full(len(result.time), _UNSTAMPED_VALUE.get(name, -1.0))
+                          for name in unstamped]])
 
 
 def rerun_reference(

@@ -11,9 +11,11 @@ only in ``fmi2DoStep``, with the inputs of ``t_k`` held.
 Time stamps: with ``state_time`` connected (the observer's ``estimate_time`` or
 the plant's ``sample_time``) the controller sees how many steps late the master
 hands it its state (0 on flexlink's Gauss-Seidel and on a step-then-pass master,
-1 on a Jacobi one) and takes the law at the state predicted to its own time over
-those steps, with the torques it held over them: the same parameters serve every
-master. ``predict_steps`` is then not used.
+1 on a Jacobi one) and takes the law at the state predicted to the time its torque
+takes effect over those steps, with the torques held over them: the same parameters
+serve every master. That time is its own, less the plant's ``torque_lead`` (a
+master that steps the controller before the plant applies each torque a step
+before the time it was made for). ``predict_steps`` is then not used.
 
 With ``predict_steps = 1`` (for a master that passes the torque on one step
 late, e.g. a Jacobi one) ``fmi2DoStep`` also predicts the state at ``t_k+1``, and
@@ -68,6 +70,9 @@ _INPUTS = (
              "Time stamp of the four state inputs: the time they are for (the observer's "
              "estimate_time or the plant's sample_time); negative: none (they are then taken "
              "as of the controller's time, predict_steps applies)", "s"),
+    Variable("torque_lead", "input", 0.0,
+             "How early the plant applies this controller's torque (the plant's "
+             "torque_lead): the torque made for t is held from t - torque_lead", "s"),
 )
 
 _COMMON_OUTPUTS = (
@@ -77,6 +82,9 @@ _COMMON_OUTPUTS = (
              "rad/s", depends_on=("theta", "theta_dot", "state_time")),
     Variable("phi", "output", 0.0, "Boundary-layer thickness Phi (internal state, eq. 22)",
              "rad/s", depends_on=()),
+    Variable("tau_time", "output", 0.0,
+             "Time stamp of tau: the time it was made for (the controller's time)", "s",
+             depends_on=()),
 )
 
 
@@ -227,7 +235,7 @@ class _ControllerSlave(TableSlave):
             raise FmuError(str(exc)) from None
         self._made_at = math.nan
         self._step = 0.0
-        self._law_state = self._inputs()
+        self._law_state, self._law_time = self._inputs(), self.time
         self._torques: deque[tuple[float, float]] = deque(maxlen=_MAX_LAG)
 
     def on_inputs_changed(self, names: Sequence[str]) -> None:
@@ -276,18 +284,28 @@ class _ControllerSlave(TableSlave):
         self._made_at = t
         x = self._inputs()
         h = self._step
-        lag = round((t - self.state_time) / h) if h > 0.0 else 0
-        if lag > 0:
+        effect = t  # when the plant starts to hold the torque made now
+        if h > 0.0:
+            lead = max(-_MAX_LAG, min(_MAX_LAG, round(self.torque_lead / h)))
+            effect = t - lead * h if lead else t
             start = self.state_time
-            x = self.core.state_after(x, [self._torque_at(start + i * h, h)
-                                          for i in range(min(lag, _MAX_LAG))], h)
-        self._law_state = x
-        self._evaluation = out = self.core.evaluate(t, x)
+            lag = round((effect - start) / h)
+            if lag > 0:
+                x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)
+                                              for i in range(min(lag, _MAX_LAG))], h)
+        # the law at the state and the time the torque meets (switch-on, reference)
+        self._law_state, self._law_time = x, effect
+        self._evaluation = out = self.core.evaluate(effect, x)
         self._write(out)
         self._torques.append((t, out.tau))
 
+    @property
+    def tau_time(self) -> float:
+        """The torque's time stamp: the controller's own time."""
+        return self.time
+
     def _torque_at(self, t: float, h: float) -> float:
-        """The torque this controller output at ``t`` (0 before its first output)."""
+        """The torque this controller made for ``t`` (0 before its first output)."""
         for time, tau in reversed(self._torques):
             if time <= t + 0.5 * h:
                 return tau
@@ -297,7 +315,7 @@ class _ControllerSlave(TableSlave):
         # Outputs at t_k + h (new Phi, w) are computed when next needed.
         if self.state_time >= 0.0:
             self._step = step_size
-            self.core.advance(current_time, step_size, self._law_state, self._evaluation)
+            self.core.advance(self._law_time, step_size, self._law_state, self._evaluation)
             return
         self.core.advance(current_time, step_size, self._inputs(), self._evaluation)
 

@@ -50,7 +50,10 @@ the current estimator above, on a Jacobi master the prediction form, on a
 step-then-pass master the current estimator again (the measurement of ``t_k+1``
 that arrives before ``doStep(t_k)`` waits for ``t_k+1``), all with the same
 parameters; ``prediction_estimator`` is then not used. The estimates are always
-for the observer's time, published as ``estimate_time``.
+for the observer's time, published as ``estimate_time``. With ``tau_time`` (the
+controller's) and ``torque_lead`` (the plant's) connected, the prediction over a
+step uses the torque the plant holds over it, also when the master has already
+handed the observer the next one.
 
 Errors (``fmi2Error``, message names the time and the variable): a non-finite
 ``theta`` or ``tau``; an estimate leaving the divergence bound
@@ -63,6 +66,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
@@ -113,6 +117,12 @@ VARIABLES = (
     Variable("theta_time", "input", -1.0,
              "Time stamp of theta: the time it was taken (the plant's sample_time); "
              "negative: none (theta is then taken as of the observer's time)", "s"),
+    Variable("tau_time", "input", -1.0,
+             "Time stamp of tau: the time the controller made it for (its tau_time); "
+             "negative: none (tau is taken as held over the coming step)", "s"),
+    Variable("torque_lead", "input", 0.0,
+             "How early the plant applies the torque (its torque_lead): the torque held over "
+             "t -> t + h is the one made for t + torque_lead", "s"),
     Variable("theta_hat", "output", 0.1, "Estimated hub angle", "rad", depends_on=_FEEDTHROUGH),
     Variable("q1_hat", "output", 0.004, "Estimated modal coordinate q1 (the paper's q21)", "m",
              depends_on=_FEEDTHROUGH),
@@ -325,6 +335,7 @@ class FlexlinkObserver(TableSlave):
             raise FmuError(str(exc)) from None
         self._timeline = (MeasurementTimeline(self.core, self.time)
                           if isinstance(self.core, (LuenbergerCore, KalmanCore)) else None)
+        self._torques: deque[tuple[float, float]] = deque(maxlen=3)
         self._step = float(self.communication_step)
 
     def on_inputs_changed(self, names: list[str]) -> None:
@@ -354,7 +365,8 @@ class FlexlinkObserver(TableSlave):
         core = self.core
         self._step = step_size
         if self._timeline is not None and self.theta_time >= 0.0:
-            self._timeline.predict(self.tau, step_size, self._in_startup(current_time + step_size),
+            self._timeline.predict(self._torque_held(current_time, step_size), step_size,
+                                   self._in_startup(current_time + step_size),
                                    current_time + step_size)
         elif isinstance(core, (LuenbergerCore, KalmanCore)):  # checked once corrected
             core.predict(self.tau, step_size, self._in_startup(current_time + step_size))
@@ -363,6 +375,22 @@ class FlexlinkObserver(TableSlave):
             # is reported by the step that diverged.
             estimate = core.predict(self.theta, self.tau, step_size)
             self._check_bound(estimate.tolist(), current_time + step_size)
+
+    def _torque_held(self, t: float, h: float) -> float:
+        """The torque the plant holds over ``t -> t + h``: the one made for ``t`` plus the
+        plant's lead, among the torques received (a master that steps the controller
+        before the observer hands it the next one already); without a stamp, the input."""
+        tau, stamp = self.tau, self.tau_time
+        if stamp < 0.0:
+            return tau
+        received = self._torques
+        if not received or received[-1][0] != stamp:
+            received.append((stamp, tau))
+        wanted = t + round(self.torque_lead / h) * h
+        for made_for, value in reversed(received):
+            if abs(made_for - wanted) < 0.5 * h:
+                return value
+        return tau
 
     @staticmethod
     def _check_bound(estimate: list[float], t: float) -> None:

@@ -23,6 +23,9 @@ _Q_LIMIT = LinkParameters().length
 
 VARIABLES = (
     Variable("tau", "input", 0.0, "Hub torque, held over the communication step", "N.m"),
+    Variable("tau_time", "input", -1.0,
+             "Time stamp of tau: the time the controller made it for (its tau_time); "
+             "negative: none", "s"),
     Variable("theta", "output", 0.0, "Hub angle", "rad", depends_on=_NO_FEEDTHROUGH),
     Variable("q1", "output", 0.0, "First modal coordinate q1 (the paper's q21)", "m",
              depends_on=_NO_FEEDTHROUGH),
@@ -44,6 +47,11 @@ VARIABLES = (
     Variable("sample_time", "output", 0.0,
              "Time stamp of the outputs: the time they are for (the plant's time)", "s",
              depends_on=_NO_FEEDTHROUGH),
+    # A master that steps the controller before the plant hands the plant each torque a
+    # step before the time it was made for; the controller sees it here and allows for it.
+    Variable("torque_lead", "output", 0.0,
+             "How early the torque held over the last step was applied: its tau_time minus "
+             "the step's start (0 without a stamp)", "s", depends_on=_NO_FEEDTHROUGH),
     Variable("n_modes", "parameter", 2, "Number of elastic modes (1 or 2)", type="Integer",
              min=1, max=2),
     # > 0 (the validator): the mode shapes are those of a beam with a tip mass
@@ -111,8 +119,18 @@ class FlexlinkPlant(TableSlave):
     def refresh_outputs(self) -> None:
         self._write(self.core.outputs())
 
+    #: ``torque_lead`` of the last step (0 before one).
+    _lead = 0.0
+
     def step(self, current_time: float, step_size: float) -> None:
+        self._lead = self.tau_time - current_time if self.tau_time >= 0.0 else 0.0
         self.core.step(self.tau, step_size)
+
+    @property
+    def torque_lead(self) -> float:
+        """How early the torque of the last step was applied (its stamp minus the step's
+        start)."""
+        return self._lead
 
     @property
     def sample_time(self) -> float:

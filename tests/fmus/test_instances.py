@@ -35,17 +35,19 @@ def _states(t: float, scale: float) -> list[float]:
 #: stamps: A's inputs are of its own time, B's one step late (its hidden state then holds
 #: the late measurement's correction or the controller's prediction too).
 CASES = {
-    "plant": (({"n_modes": 2}, lambda t: [paper_like_torque(t)]),
-              ({"n_modes": 1, "payload_mass": 2.0}, lambda t: [-0.5 * paper_like_torque(t)])),
-    "csmc": (({}, lambda t: [*_states(t, 1.0), t]),
-             ({"theta_d": 1.0}, lambda t: [*_states(t, -0.5), max(t - STEP, 0.0)])),
-    "fsmc": (({}, lambda t: [*_states(t, 1.0), t]),
+    "plant": (({"n_modes": 2}, lambda t: [paper_like_torque(t), t]),
+              ({"n_modes": 1, "payload_mass": 2.0},
+               lambda t: [-0.5 * paper_like_torque(t), t + STEP])),
+    "csmc": (({}, lambda t: [*_states(t, 1.0), t, 0.0]),
+             ({"theta_d": 1.0}, lambda t: [*_states(t, -0.5), max(t - STEP, 0.0), STEP])),
+    "fsmc": (({}, lambda t: [*_states(t, 1.0), t, 0.0]),
              ({"theta_d": 1.2, "v2_enabled": True},
-              lambda t: [*_states(t, 0.7), max(t - STEP, 0.0)])),
-    "observer": (({}, lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), t]),
+              lambda t: [*_states(t, 0.7), max(t - STEP, 0.0), 0.0])),
+    "observer": (({}, lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), t, t,
+                                 0.0]),
                  ({"theta_hat_start": 0.0, "flex_pole_re": -200.0},
                   lambda t: [-0.05 * math.sin(8 * t), -1.0 * math.cos(3 * t),
-                             max(t - STEP, 0.0)])),
+                             max(t - STEP, 0.0), t + STEP, 0.0])),
     # B's hidden state is the noise's sample index and the delayed acquisition
     "encoder": (({}, lambda t: [1.2 * math.sin(3 * t), t]),
                 ({"counts_per_revolution": 1024, "noise_std": 1e-3, "seed": 9, "delay_steps": 1},

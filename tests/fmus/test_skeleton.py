@@ -176,14 +176,15 @@ def test_outputs_stay_readable_after_terminate(plant_fmu):
 # ------------------------------------------------------------------ reset
 def _inputs_of(key: str):
     if key == "plant":
-        return lambda t: [paper_like_torque(t)]
+        return lambda t: [paper_like_torque(t), t]
     # the time stamps one step late: the hidden state holds the compensation too
     if key == "observer":
-        return lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), max(t - STEP, 0)]
+        return lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), max(t - STEP, 0),
+                          t + STEP, 0.0]
     if key == "encoder":
         return lambda t: [0.2 * math.sin(5 * t), t]
     return lambda t: [0.2 * math.sin(5 * t), 1e-3 * math.sin(30 * t), math.cos(5 * t),
-                      0.03 * math.cos(30 * t), max(t - STEP, 0.0)]
+                      0.03 * math.cos(30 * t), max(t - STEP, 0.0), 0.0]
 
 
 #: A first run with other parameters than the run that is compared.
@@ -313,7 +314,7 @@ def test_the_observer_corrects_once_per_sample(monkeypatch):
     n, inputs_of = 500, _inputs_of("observer")
     out = [index[e] for e in ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")]
     for k in range(n):
-        theta, tau, _ = inputs_of(k * STEP)  # no time stamp
+        theta, tau = inputs_of(k * STEP)[:2]  # no time stamp
         slave.set_real([index["theta"]], [theta])
         slave.get_real(out)
         slave.set_real([index["tau"]], [tau])

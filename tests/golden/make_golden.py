@@ -92,8 +92,9 @@ def plant() -> dict:
     out = dict(zip(PLANT_OUTPUTS[:6], states.T, strict=True))
     out.update(tip_deflection=tips[:, 0], tip_x=tips[:, 1], tip_y=tips[:, 2],
                energy=np.array([link.energy(x) for x in states]),
-               sample_time=t)  # the outputs' time stamp: the time they are for
-    write_run("FlexlinkPlant", {"tau": tau}, out)
+               sample_time=t,  # the outputs' time stamp: the time they are for
+               torque_lead=np.zeros(len(t)))  # no stamp on tau: no lead
+    write_run("FlexlinkPlant", {"tau": tau, "tau_time": np.full(len(t), -1.0)}, out)
     return {"theta": states[:, 0], "tau": tau}
 
 
@@ -110,8 +111,12 @@ def controller(model: str) -> None:
     rows = np.array(rows)
     # no time stamp (-1): the states are taken as of the controller's time
     inputs = dict(zip(("theta", "q1", "theta_dot", "q1_dot"), u.T, strict=True))
-    write_run(model, {**inputs, "state_time": np.full(len(t), -1.0)},
-              dict(zip(names, rows.T, strict=True)))
+    outputs = dict(zip(names, rows.T, strict=True))
+    # the torque's stamp after phi: the common outputs' last, before the FSMC's own
+    outputs = {**{n: outputs[n] for n in names[:3]}, "tau_time": t,
+               **{n: outputs[n] for n in names[3:]}}
+    write_run(model, {**inputs, "state_time": np.full(len(t), -1.0),
+                      "torque_lead": np.zeros(len(t))}, outputs)
 
 
 def observer_run(signals: dict) -> None:
@@ -127,7 +132,9 @@ def observer_run(signals: dict) -> None:
     rows = np.array(rows)
     # no time stamp on theta (-1): taken as of the observer's time; the estimates are for it
     write_run("FlexlinkObserver", {"theta": theta, "tau": tau,
-                                   "theta_time": np.full(len(t), -1.0)},
+                                   "theta_time": np.full(len(t), -1.0),
+                                   "tau_time": np.full(len(t), -1.0),
+                                   "torque_lead": np.zeros(len(t))},
               {**dict(zip(OBSERVER_OUTPUTS[:4], rows.T[:4], strict=True)), "estimate_time": t,
                "innovation": rows.T[4]})
 

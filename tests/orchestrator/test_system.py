@@ -79,7 +79,10 @@ _WITHOUT_SENSOR = {
     "connections": [{"from": a, "to": b} for a, b in (
         ("plant.sample_time", "observer.theta_time"),
         ("plant.theta", "observer.theta"), ("controller.tau", "observer.tau"),
-        ("controller.tau", "plant.tau"), ("observer.theta_hat", "controller.theta"),
+        ("controller.tau", "plant.tau"),
+        ("controller.tau_time", "plant.tau_time"), ("plant.torque_lead", "controller.torque_lead"),
+        ("controller.tau_time", "observer.tau_time"), ("plant.torque_lead", "observer.torque_lead"),
+        ("observer.theta_hat", "controller.theta"),
         ("observer.q1_hat", "controller.q1"), ("observer.theta_dot_hat", "controller.theta_dot"),
         ("observer.q1_dot_hat", "controller.q1_dot"),
         ("observer.estimate_time", "controller.state_time"))],

@@ -113,3 +113,38 @@ def test_step_then_pass_runs_the_robust_default_job_of_gauss_seidel(all_fmus):
     assert np.abs(ours.column("controller.tau")).max() > 10.0
     assert validated_set("step-then-pass", STEP) is not None
     assert DESIGNS["robust"].validated_for("step-then-pass", STEP)
+
+
+@pytest.mark.covers("FlexlinkPlant.torque_lead", "FlexlinkCsmc.tau_time", "FlexlinkFsmc.tau_time")
+@pytest.mark.parametrize("order", [("controller", "plant", "observer"),
+                                   ("observer", "controller", "plant"),
+                                   ("controller", "observer", "plant")])
+@pytest.mark.parametrize("controller", ["csmc", "fsmc"])
+def test_a_controller_stepped_before_the_plant_allows_for_its_early_torque(order, controller,
+                                                                          all_fmus):
+    """Stepped before the plant, the controller's torque made for t_k+1 is held by the plant
+    over t_k -> t_k+1: the plant's torque_lead (one step) shows it, and the controller takes
+    the law at the state and time the torque meets, with no prediction. On true states the
+    loop is then the Gauss-Seidel one (the torque over t_k -> t_k+1 from the state of t_k):
+    bit for bit with the CSMC; the FSMC's boundary layer, which follows eta(theta), is one
+    advance ahead of the torque it shapes (measured: theta within 1e-4 rad, peak torque
+    within 0.5 %)."""
+    from flexlink.orchestrator.schedules import StepThenPass
+
+    def run(schedule):
+        return CoSimulation(preset(controller, "true", 2, stop=1.0), all_fmus,
+                            schedule=schedule).run()
+
+    ours, gauss_seidel = run(StepThenPass(order)), run(schedule_named("gauss-seidel"))
+    assert ours.complete
+    np.testing.assert_allclose(ours.column("plant.torque_lead")[2:], STEP, rtol=1e-9)
+    if controller == "csmc":
+        for name in ("plant.theta", "plant.q1", "plant.q2", "plant.theta_dot"):
+            np.testing.assert_array_equal(ours.column(name), gauss_seidel.column(name),
+                                          err_msg=name)
+    else:
+        np.testing.assert_allclose(ours.column("plant.theta"), gauss_seidel.column("plant.theta"),
+                                   rtol=0, atol=1e-4)
+        peaks = [np.abs(r.column("controller.tau")).max() for r in (ours, gauss_seidel)]
+        assert peaks[0] == pytest.approx(peaks[1], rel=5e-3)
+    assert np.abs(gauss_seidel.column("controller.tau")).max() > 10.0

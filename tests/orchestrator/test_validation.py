@@ -81,12 +81,12 @@ def test_a_valid_system_passes_and_a_type_mismatch_is_named(tables):
 def test_feedthrough_read_from_the_model_structure(tables):
     assert feedthrough(tables["plant"]) == {n: () for n in (
         "theta", "q1", "q2", "theta_dot", "q1_dot", "q2_dot", "tip_deflection", "tip_x",
-        "tip_y", "energy", "sample_time")}
+        "tip_y", "energy", "sample_time", "torque_lead")}
     assert feedthrough(tables["observer"])["theta_hat"] == ("theta", "theta_time")
     assert feedthrough(tables["observer"])["estimate_time"] == ()
     states = ("theta", "q1", "theta_dot", "q1_dot", "state_time")
     assert feedthrough(tables["csmc"]) == {
-        "tau": states, "s": ("theta", "theta_dot", "state_time"), "phi": ()}
+        "tau": states, "s": ("theta", "theta_dot", "state_time"), "phi": (), "tau_time": ()}
     md = copy.deepcopy(tables["csmc"])
     md.outputs[0].dependencies = None  # no attribute: depends on every input
     assert feedthrough(md)["tau"] == states

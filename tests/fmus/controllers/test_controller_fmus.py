@@ -33,7 +33,7 @@ def test_model_description_declares_feedthrough(controller):
     # the time stamp of the states decides the state the law is taken at
     assert deps["tau"] == sorted([*STATES, "state_time"])
     assert deps["s"] == ["state_time", "theta", "theta_dot"]
-    assert deps["phi"] == []
+    assert deps["phi"] == [] and deps["tau_time"] == []
     if name == "fsmc":
         assert deps["eta"] == ["state_time", "theta"] and deps["w"] == []
         assert deps["alpha"] == ["state_time", "theta", "theta_dot"]
@@ -79,6 +79,7 @@ def test_feedthrough_matches_behaviour(controller):
         # unstamped (state_time < 0) the stamp changes nothing: declared for the stamped
         # law, which is made once per sample (a superset there, as with predict_steps)
         assert seen == {out: deps - {"state_time"} for out, deps in declared.items()}
+        assert "torque_lead" not in set().union(*declared.values())  # a step's, not a sample's
         # The torque read at t_k is the core's, from the inputs set at t_k.
         x = tuple(bases[0].values())
         inst.set(**bases[0])

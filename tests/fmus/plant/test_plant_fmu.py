@@ -31,7 +31,7 @@ def test_model_description_declares_units_and_no_feedthrough(plant_fmu):
     assert all(v.description for v in md.modelVariables)
     assert {u.name for u in md.unitDefinitions} >= {"rad", "m", "N.m", "kg", "Pa"}
     outputs = md.outputs
-    assert len(outputs) == 11  # the ten signals and their time stamp
+    assert len(outputs) == 12  # the ten signals, their time stamp and the torque's lead
     assert all(out.dependencies == [] for out in outputs)  # no direct feedthrough
     assert md.coSimulation.canBeInstantiatedOnlyOncePerProcess is False
 
