@@ -89,7 +89,7 @@ def test_feedthrough_read_from_the_model_structure(tables):
         "tau": states, "s": ("theta", "theta_dot", "state_time"), "phi": (), "tau_time": ()}
     md = copy.deepcopy(tables["csmc"])
     md.outputs[0].dependencies = None  # no attribute: depends on every input
-    assert feedthrough(md)["tau"] == states
+    assert feedthrough(md)["tau"] == (*states, "torque_lead")
 
 
 @pytest.mark.parametrize("states", ["observer", "true"])
