@@ -103,7 +103,9 @@ __all__ = [
 ]
 
 #: The master schedules the analysis knows (names as in ``flexlink.orchestrator.schedules``).
-MASTERS = ("gauss-seidel", "jacobi")
+#: The schedules modelled. Step-then-pass is the Gauss-Seidel loop with the FMUs' time
+#: stamps (the observer waits for the measurement it gets a step early; tested bit for bit).
+MASTERS = ("gauss-seidel", "jacobi", "step-then-pass")
 
 #: The phases of the sliding-mode law (see the module notes).
 PHASES = ("boundary-layer", "reaching")
@@ -418,7 +420,7 @@ def closed_loop_matrix(design: LoopDesign, master: str,
     b = block_diag(*[blocks[n].b for n in names])
     c = block_diag(*[blocks[n].c for n in names])
     d = block_diag(*[blocks[n].d for n in names])
-    if master == "gauss-seidel":
+    if master in ("gauss-seidel", "step-then-pass"):
         outputs = np.linalg.solve(np.eye(ny) - d @ w, c)  # acyclic feedthrough: D W nilpotent
         return a + b @ w @ outputs
     return np.block([[a + b @ w @ c, b @ w @ d], [w @ c, w @ d]])

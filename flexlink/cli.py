@@ -72,8 +72,9 @@ def plant_run(modes: str, step: float, stop: float, out_dir: Path) -> None:
     fmu = cached_fmu("plant")
     n = int(round(stop / step))
     times = np.arange(n + 1) * step
-    signals = np.array([(t, paper_like_torque(t)) for t in times],
-                       dtype=[("time", float), ("tau", float)])
+    # no time stamp on the torque (-1): held over the step it is given for
+    signals = np.array([(t, paper_like_torque(t), -1.0) for t in times],
+                       dtype=[("time", float), ("tau", float), ("tau_time", float)])
     result = simulate_fmu(
         str(fmu), start_time=0.0, stop_time=n * step, output_interval=step,
         start_values={"n_modes": int(modes)}, input=signals,

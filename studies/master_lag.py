@@ -1,7 +1,7 @@
 """One FMU set on every master schedule: the 8 loops against flexlink's Gauss-Seidel loop.
 
 Run: ``python studies/master_lag.py [--steps 0.001 0.0005 0.002] [--stop 5]
-[--observer NAME=VALUE ...] [--json]``.
+[--observer NAME=VALUE ...] [--orders] [--json]``.
 
 Each of the 8 loops (CSMC/FSMC x true/observer states x 1/2 plant modes, ideal
 sensor, the FMUs' own parameters but the observer's kind: the paper design, no
@@ -16,6 +16,10 @@ the Gauss-Seidel run of the same loop at the same step:
 - max |tip deflection| and max |torque| within 10 %;
 - final hub angle within 1e-3 rad;
 - rms torque at rest (t > 3.5 s) within 2x (or both below 0.05 N m).
+
+With ``--orders``: the observer loop and the true-state loop (FSMC, two modes) on each of
+the six orders a step-then-pass master may step plant, observer and controller in
+(CoFmuPy's order within a loop is a Python set's), at the first step.
 
 Prints one Markdown table per step (each cell: settling s / max tip mm / max torque
 N m / rms torque at rest N m, ``ok`` or the failed criteria) and the counts.
@@ -117,6 +121,30 @@ def study(steps, stop: float, observer: dict | None = None) -> dict:
     return table
 
 
+def orders(step: float, stop: float, observer: dict | None = None) -> None:
+    """Print the default loops on every step-then-pass order against Gauss-Seidel."""
+    import itertools
+
+    from flexlink.orchestrator.schedules import StepThenPass
+
+    fmus = {key: cached_fmu(key) for key in FMU_SPECS}
+    print(f"\n### step-then-pass orders, step {step * 1e3:g} ms\n")
+    print("| loop | order | cell |\n|---|---|---|")
+    for loop in (("fsmc", "observer", 2), ("fsmc", "true", 2)):
+        reference = run(loop, "gauss-seidel", step, stop, fmus, observer)
+        for order in itertools.permutations(("plant", "observer", "controller")):
+            spec = preset(*loop, step=step, stop=stop)
+            spec.instances["observer"].parameters.update(
+                {"communication_step": step, **(ONE_SET if observer is None else observer)})
+            result = CoSimulation(spec, fmus, schedule=StepThenPass(order)).run()
+            metrics = summarise(result, roles_of(spec), THETA_D)
+            metrics["complete"] = result.complete
+            metrics["final_angle"] = (float(result.column("plant.theta")[-1])
+                                      if result.complete else math.nan)
+            print(f"| {' '.join(map(str, loop))} | {', '.join(order)} | "
+                  f"{cell(metrics, failures(metrics, reference))} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -125,6 +153,8 @@ def main() -> None:
     parser.add_argument("--observer", nargs="*", metavar="NAME=VALUE", default=None,
                         help="the observer's parameters instead of the one set's "
                              "(kind=kalman); values read as TOML")
+    parser.add_argument("--orders", action="store_true",
+                        help="the default loops on each step-then-pass order instead")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
     args = parser.parse_args()
     observer = None
@@ -133,6 +163,9 @@ def main() -> None:
         for text in args.observer:
             _, name, value = parse_parameter_override(f"observer.{text}")
             observer[name] = value
+    if args.orders:
+        orders(args.steps[0], args.stop, observer)
+        return
     table = study(args.steps, args.stop, observer)
     if args.json:
         print(json.dumps([{"step": step, "loop": list(loop), "schedule": name,

@@ -18,7 +18,7 @@ from flexlink.fmus.controllers.sliding import SlidingModeCore, SmcParameters
 from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.parameter_sets import VALIDATED_SETS, bind_set, validated_set
-from flexlink.orchestrator.schedules import GaussSeidel, Jacobi
+from flexlink.orchestrator.schedules import GaussSeidel, Jacobi, StepThenPass
 from flexlink.orchestrator.system import drop_time_stamps, preset
 
 from flexlink.analysis import (
@@ -179,10 +179,17 @@ def test_slow_mode_is_the_nonlinear_loops_final_approach(master, fmu_cache, pape
     """CSMC, true states, one mode, FMUs' defaults: theta - theta_d over 3.5-5 s (inside
     the boundary layer) decays as the predicted slow mode, frequency to 0.1 %, decay rate
     to 1 % (measured: -6.7126 + 23.5326j vs -6.7126 + 23.5327j on Gauss-Seidel;
-    -0.779 + 21.557j vs -0.783 + 21.552j on Jacobi)."""
+    -0.779 + 21.557j vs -0.783 + 21.552j on Jacobi without the stamps; step-then-pass with
+    them is the Gauss-Seidel loop)."""
     predicted = analyse(LoopDesign(STEP, 1, "true"), master).slow_mode.s
-    result = (paper_loop_runs("csmc", "true", 1) if master == "gauss-seidel"
-              else _run("csmc", "true", 1, Jacobi(), 5.0, fmu_cache=fmu_cache))
+    if master == "gauss-seidel":
+        result = paper_loop_runs("csmc", "true", 1)
+    elif master == "jacobi":
+        result = _run("csmc", "true", 1, Jacobi(), 5.0, fmu_cache=fmu_cache)
+    else:  # with the time stamps, as the analysis models it
+        spec = preset("csmc", "true", 1, step=STEP, stop=5.0)
+        paths = {k: cached_fmu(k, fmu_cache) for k in {i.fmu for i in spec.instances.values()}}
+        result = CoSimulation(spec, paths, schedule=StepThenPass()).run()
     late = result.time >= 3.5
     measured = _dominant_mode(result.column("plant.theta")[late] - THETA_D, STEP)
     assert measured.imag == pytest.approx(predicted.imag, rel=1e-3)

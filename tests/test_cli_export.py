@@ -278,7 +278,7 @@ def test_export_into_a_read_only_file_system_is_exit_2(all_fmus, tmp_path, monke
 
 def test_a_step_then_pass_export_binds_no_master_specific_set(fmu_cache, tmp_path, monkeypatch):
     """``--master step-then-pass`` (CoFmuPy's Gauss-Seidel): the FMUs' defaults, the stamps
-    wired, and a README that says what the master does and where it fails."""
+    wired, and a README that says what the master does in its order and in another."""
     monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))
     out = tmp_path / "export"
     result = CliRunner().invoke(main, ["export", str(out), "--master", "step-then-pass",
@@ -288,7 +288,7 @@ def test_a_step_then_pass_export_binds_no_master_specific_set(fmu_cache, tmp_pat
                                                "observer.communication_step": 1e-3}
     readme = (out / "README.md").read_text()
     assert "is for a **step-then-pass** master" in readme
-    assert "applies each torque a step early" in readme
+    assert "for a torque applied a step early" in readme
     with zipfile.ZipFile(out / "flexlink.ssp") as zf:
         ssd = zf.read("SystemStructure.ssd").decode()
     assert ('startElement="plant" startConnector="sample_time" endElement="controller" '

@@ -51,7 +51,7 @@ def test_reference_run_layout_and_rerun(reference_dir, all_fmus, descriptions, k
     # time stamps stay open (-1: the cross-check convention holds the inputs of t_k)
     stamps = [n for n in run.input_names if n in TIME_STAMP_INPUTS]
     assert all(np.ptp(run.inputs[n]) > 0 for n in run.input_names if n not in stamps)
-    assert all(np.all(run.inputs[n] == -1.0) for n in stamps)
+    assert all(np.all(run.inputs[n] == (0.0 if n == "torque_lead" else -1.0)) for n in stamps)
     first = run.output_names[0]
     assert np.ptp(run.reference[first]) > 1e-3
     # A fresh instance reproduces its reference (deterministic: bit for bit here;
@@ -366,7 +366,8 @@ def test_an_ssp_with_the_encoder_runs_in_fmpy_as_on_flexlinks_jacobi_schedule(al
     # the time stamps are each master's own sum of steps (equal to rounding), the rest bit
     # for bit
     stamps = [c for c in want.columns
-              if c.endswith(("sample_time", "estimate_time", "measured_time"))]
+              if c.endswith(("sample_time", "estimate_time", "measured_time", "tau_time",
+                             "torque_lead"))]
     _assert_close(got, want, [c for c in want.columns if c not in stamps],
                   (slice(None), slice(1, None)), 0.0)
     _assert_close(got, want, stamps, (slice(None), slice(1, None)), 1e-12)

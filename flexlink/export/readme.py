@@ -36,9 +36,9 @@ MASTER_TEXT = {
         "its outputs on as soon as it has stepped (CoFmuPy's Gauss-Seidel, whose order "
         "within the loop may be another). The time stamps the SSP wires (`plant.sample_time`, "
         "`observer.estimate_time`) show the observer its measurement one step early, and it "
-        "waits for that time: the loop is flexlink's Gauss-Seidel one. An order that steps "
-        "the controller before the plant applies each torque a step early, which the stamps "
-        "do not show: the loop then fails."
+        "waits for that time: the loop is flexlink's Gauss-Seidel one. In another order "
+        "the stamps show each FMU its lag too (`controller.tau_time`, `plant.torque_lead` "
+        "for a torque applied a step early), and the loop runs."
     ),
 }
 
