@@ -126,17 +126,35 @@ class Port:
                 view[:] = row[run]
                 write()
         else:
-            indices = np.array(columns, dtype=np.intp)
+            runs = _runs(columns)
+            if len(runs) <= 3:  # a few runs (the states and their stamp): slices
+                def set_from(row: np.ndarray) -> None:
+                    for into, source in runs:
+                        view[into] = row[source]
+                    write()
+            else:
+                indices = np.array(columns, dtype=np.intp)
 
-            def set_from(row: np.ndarray) -> None:
-                row.take(indices, out=view)
-                write()
+                def set_from(row: np.ndarray) -> None:
+                    row.take(indices, out=view)
+                    write()
 
         return set_from
 
 
 def _nothing(_row: np.ndarray) -> None:
     return None
+
+
+def _runs(columns: Sequence[int]) -> list[tuple[slice, slice]]:
+    """``columns`` as runs of consecutive columns: (slice of the view, slice of the row)."""
+    runs: list[tuple[slice, slice]] = []
+    first = 0
+    for i in range(1, len(columns) + 1):
+        if i == len(columns) or columns[i] != columns[i - 1] + 1:
+            runs.append((slice(first, i), slice(columns[first], columns[i - 1] + 1)))
+            first = i
+    return runs
 
 
 class FailedPort(Port):

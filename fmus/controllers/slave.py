@@ -285,10 +285,11 @@ class _ControllerSlave(TableSlave):
         x = self._inputs()
         h = self._step
         effect = t  # when the plant starts to hold the torque made now
-        if h > 0.0:
-            lead = max(-_MAX_LAG, min(_MAX_LAG, round(self.torque_lead / h)))
+        start = self.state_time
+        if h > 0.0 and (start != t or self.torque_lead):  # on time: nothing to bring forward
+            lead = self.torque_lead
+            lead = max(-_MAX_LAG, min(_MAX_LAG, round(lead / h))) if lead else 0
             effect = t - lead * h if lead else t
-            start = self.state_time
             lag = round((effect - start) / h)
             if lag > 0:
                 x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)

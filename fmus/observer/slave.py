@@ -66,7 +66,6 @@ from __future__ import annotations
 
 import functools
 import math
-from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
@@ -335,7 +334,8 @@ class FlexlinkObserver(TableSlave):
             raise FmuError(str(exc)) from None
         self._timeline = (MeasurementTimeline(self.core, self.time)
                           if isinstance(self.core, (LuenbergerCore, KalmanCore)) else None)
-        self._torques: deque[tuple[float, float]] = deque(maxlen=3)
+        #: ``(tau_time, tau)`` received at the step before.
+        self._previous_torque = (-1.0, 0.0)
         self._step = float(self.communication_step)
 
     def on_inputs_changed(self, names: list[str]) -> None:
@@ -378,19 +378,18 @@ class FlexlinkObserver(TableSlave):
 
     def _torque_held(self, t: float, h: float) -> float:
         """The torque the plant holds over ``t -> t + h``: the one made for ``t`` plus the
-        plant's lead, among the torques received (a master that steps the controller
-        before the observer hands it the next one already); without a stamp, the input."""
+        plant's lead, the current input or the one before (a master that steps the
+        controller before the observer hands it the next one already); without a stamp,
+        the input."""
         tau, stamp = self.tau, self.tau_time
         if stamp < 0.0:
             return tau
-        received = self._torques
-        if not received or received[-1][0] != stamp:
-            received.append((stamp, tau))
-        wanted = t + round(self.torque_lead / h) * h
-        for made_for, value in reversed(received):
-            if abs(made_for - wanted) < 0.5 * h:
-                return value
-        return tau
+        lead = self.torque_lead
+        wanted = t + round(lead / h) * h if lead else t
+        previous, self._previous_torque = self._previous_torque, (stamp, tau)
+        if abs(stamp - wanted) < 0.5 * h or abs(previous[0] - wanted) >= 0.5 * h:
+            return tau
+        return previous[1]
 
     @staticmethod
     def _check_bound(estimate: list[float], t: float) -> None:

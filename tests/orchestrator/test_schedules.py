@@ -133,13 +133,15 @@ class _Inputs:
         return (lambda: self.seen.append(view.tolist())), view
 
 
-@pytest.mark.parametrize("columns", [[3], [2, 3, 4], [5, 0, 3], [1, 2, 4]])
+# one, two, a run, a few runs (slices), many runs (take)
+@pytest.mark.parametrize("columns", [[3], [4, 1], [2, 3, 4], [5, 0, 3], [1, 2, 4],
+                                     [0, 1, 2, 3, 4, 11], [0, 10, 11], [5, 0, 3, 1, 9]])
 def test_a_writer_sets_the_inputs_from_their_columns_of_the_row(columns):
     participant = _Inputs()
     port = Port(participant, [], slice(0, 0), [], 0)
     set_from = port.writer([(f"u{i}", c, 0) for i, c in enumerate(columns)])
     for k in range(3):
-        row = np.arange(6.0) + 10.0 * k
+        row = np.arange(12.0) + 100.0 * k
         set_from(row)
         assert participant.seen[-1] == [row[c] for c in columns]
     assert len(participant.seen) == 3
