@@ -25,6 +25,7 @@ from .system import (
     DEFAULT_SCENARIO,
     SystemSpec,
     apply_parameter,
+    drop_time_stamps,
     load_system,
     parse_parameter_override,
     parse_system,
@@ -225,6 +226,11 @@ def build_system(options: ScenarioOptions,
                       options.step if options.step is not None else DEFAULT_SCENARIO.step,
                       options.stop if options.stop is not None else DEFAULT_SCENARIO.stop,
                       options.sensor or DEFAULT_SCENARIO.sensor)
+        if options.master == "gauss-seidel":
+            # flexlink's Gauss-Seidel master hands every input on time: the stamps would
+            # show no lag, and leaving them open gives the same run bit for bit at the
+            # cost per step of a loop without them
+            drop_time_stamps(spec)
     found: list[str] = []
     if options.theta_d is not None:
         controllers = [n for n, i in spec.instances.items() if i.fmu in CONTROLLERS]
