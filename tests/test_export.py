@@ -366,8 +366,7 @@ def test_an_ssp_with_the_encoder_runs_in_fmpy_as_on_flexlinks_jacobi_schedule(al
     # the time stamps are each master's own sum of steps (equal to rounding), the rest bit
     # for bit
     stamps = [c for c in want.columns
-              if c.endswith(("sample_time", "estimate_time", "measured_time", "tau_time",
-                             "torque_lead"))]
+              if c.endswith(("sample_time", "estimate_time", "measured_time", "tau_time"))]
     _assert_close(got, want, [c for c in want.columns if c not in stamps],
                   (slice(None), slice(1, None)), 0.0)
     _assert_close(got, want, stamps, (slice(None), slice(1, None)), 1e-12)

@@ -51,7 +51,8 @@ VARIABLES = (
     # step before the time it was made for; the controller sees it here and allows for it.
     Variable("torque_lead", "output", 0.0,
              "How early the torque held over the last step was applied: its tau_time minus "
-             "the step's start (0 without a stamp)", "s", depends_on=_NO_FEEDTHROUGH),
+             "the step's start, in whole steps (0 without a stamp)", "s",
+             depends_on=_NO_FEEDTHROUGH),
     Variable("n_modes", "parameter", 2, "Number of elastic modes (1 or 2)", type="Integer",
              min=1, max=2),
     # > 0 (the validator): the mode shapes are those of a beam with a tip mass
@@ -123,7 +124,9 @@ class FlexlinkPlant(TableSlave):
     _lead = 0.0
 
     def step(self, current_time: float, step_size: float) -> None:
-        self._lead = self.tau_time - current_time if self.tau_time >= 0.0 else 0.0
+        # whole steps: two masters' sums of the same steps differ in the last digits
+        self._lead = (round((self.tau_time - current_time) / step_size) * step_size
+                      if self.tau_time >= 0.0 else 0.0)
         self.core.step(self.tau, step_size)
 
     @property
