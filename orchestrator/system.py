@@ -43,6 +43,8 @@ from .timegrid import experiment_problems
 
 __all__ = [
     "Connection",
+    "TIME_STAMP_INPUTS",
+    "drop_time_stamps",
     "InstanceSpec",
     "SystemSpec",
     "Binding",
@@ -111,9 +113,11 @@ DEFAULT_SCENARIO = Scenario()
 #: The controller's four inputs and where each comes from, by state source.
 _STATE_WIRING = {
     "observer": {"theta": "observer.theta_hat", "q1": "observer.q1_hat",
-                 "theta_dot": "observer.theta_dot_hat", "q1_dot": "observer.q1_dot_hat"},
+                 "theta_dot": "observer.theta_dot_hat", "q1_dot": "observer.q1_dot_hat",
+                 "state_time": "observer.estimate_time"},
     "true": {"theta": "plant.theta", "q1": "plant.q1",
-             "theta_dot": "plant.theta_dot", "q1_dot": "plant.q1_dot"},
+             "theta_dot": "plant.theta_dot", "q1_dot": "plant.q1_dot",
+             "state_time": "plant.sample_time"},
 }
 
 
@@ -439,11 +443,14 @@ def preset(
     step, stop : float
         Communication step and stop time [s].
     sensor : {"ideal", "encoder"}
-        ``ideal``: the observer reads ``plant.theta`` (no sensor instance; the
-        system is exactly the one before sensors existed). ``encoder``: an
+        ``ideal``: the observer reads ``plant.theta`` and its time stamp
+        ``plant.sample_time`` (no sensor instance). ``encoder``: an
         instance :data:`SENSOR_INSTANCE` of the encoder FMU between them
         (``plant.theta -> sensor.theta``, ``sensor.theta_measured ->
-        observer.theta``); a controller on true states still reads the plant.
+        observer.theta``, the stamp through it: ``sensor.measured_time ->
+        observer.theta_time``); a controller on true states still reads the plant.
+        The controller reads its states' time stamp (``observer.estimate_time`` or
+        ``plant.sample_time``) with them.
     """
     problems = []
     if controller not in CONTROLLERS:
@@ -459,17 +466,27 @@ def preset(
     instances = {"plant": {"fmu": "plant", "parameters": {"n_modes": plant_modes}}}
     measured = "plant.theta"
     connections = []
+    measured_time = "plant.sample_time"
     if sensor == "encoder":
         instances[SENSOR_INSTANCE] = {"fmu": "encoder", "parameters": {}}
         connections.append({"from": "plant.theta", "to": f"{SENSOR_INSTANCE}.theta"})
+        connections.append({"from": "plant.sample_time", "to": f"{SENSOR_INSTANCE}.theta_time"})
         measured = f"{SENSOR_INSTANCE}.theta_measured"
+        measured_time = f"{SENSOR_INSTANCE}.measured_time"
     instances["observer"] = {"fmu": "observer", "parameters": {}}
     instances["controller"] = {"fmu": controller, "parameters": {}}
+    # the measurement's time stamp: the observer compensates the lag the master gives
+    connections.append({"from": measured_time, "to": "observer.theta_time"})
     connections += [
         {"from": measured, "to": "observer.theta"},
         {"from": "controller.tau", "to": "observer.tau"},
         {"from": "controller.tau", "to": "plant.tau"},
     ]
+    # the torque's stamp to the plant, and how early the plant applies it back
+    connections += [{"from": "controller.tau_time", "to": "plant.tau_time"},
+                    {"from": "plant.torque_lead", "to": "controller.torque_lead"},
+                    {"from": "controller.tau_time", "to": "observer.tau_time"},
+                    {"from": "plant.torque_lead", "to": "observer.torque_lead"}]
     connections += [{"from": src, "to": f"controller.{dst}"}
                     for dst, src in _STATE_WIRING[states].items()]
     return parse_system({
@@ -477,6 +494,20 @@ def preset(
         "instances": instances,
         "connections": connections,
     })
+
+
+#: The inputs that take a time stamp (the observer's and the controllers').
+TIME_STAMP_INPUTS = ("theta_time", "state_time", "tau_time", "torque_lead")
+
+
+def drop_time_stamps(spec: SystemSpec) -> SystemSpec:
+    """``spec`` without its time-stamp connections (changed in place, returned): the loop
+    as a system that does not wire them runs it, each FMU taking its inputs as of its
+    own time (the controllers' ``predict_steps`` and the observer's
+    ``prediction_estimator`` then decide the form)."""
+    spec.connections[:] = [c for c in spec.connections
+                           if c.target_variable not in TIME_STAMP_INPUTS]
+    return spec
 
 
 def parse_parameter_override(text: str) -> tuple[str, str, Any]:

@@ -42,6 +42,19 @@ the stale ``theta``. At the start they are the prior. The declared feedthrough
 from ``theta`` is then a superset for the estimates. (The sliding-mode kind's
 estimates are of that form already.)
 
+Time stamps (Luenberger and Kalman kinds): with ``theta_time`` connected to the
+plant's ``sample_time`` the observer sees how late (or early) the master hands it
+each measurement and uses it at the time it was taken
+(:class:`~.stamped.MeasurementTimeline`): on flexlink's Gauss-Seidel master that is
+the current estimator above, on a Jacobi master the prediction form, on a
+step-then-pass master the current estimator again (the measurement of ``t_k+1``
+that arrives before ``doStep(t_k)`` waits for ``t_k+1``), all with the same
+parameters; ``prediction_estimator`` is then not used. The estimates are always
+for the observer's time, published as ``estimate_time``. With ``tau_time`` (the
+controller's) and ``torque_lead`` (the plant's) connected, the prediction over a
+step uses the torque the plant holds over it, also when the master has already
+handed the observer the next one.
+
 Errors (``fmi2Error``, message names the time and the variable): a non-finite
 ``theta`` or ``tau``; an estimate leaving the divergence bound
 :data:`DIVERGENCE_BOUND` (|theta_hat| 100 rad, |q1_hat| 1 m, |theta_dot_hat|
@@ -68,11 +81,12 @@ from ..skeleton import (
 from .kalman import KalmanCore, measurement_variance
 from .luenberger import DEFAULT_POLES, STARTUP_POLES, STARTUP_TIME, LuenbergerCore
 from .sliding import KBARS, SlidingModeCore, SwitchingBounds
+from .stamped import MeasurementTimeline
 
 __all__ = ["FlexlinkObserver", "VARIABLES", "DIVERGENCE_BOUND", "ESTIMATE_NAMES", "KINDS",
            "check_parameters"]
 
-_FEEDTHROUGH = ("theta",)
+_FEEDTHROUGH = ("theta", "theta_time")
 
 #: Output names of the four estimates, in state order.
 ESTIMATE_NAMES = ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat")
@@ -99,6 +113,15 @@ VARIABLES = (
     Variable("theta", "input", 0.0, "Measured hub angle at the communication point", "rad"),
     Variable("tau", "input", 0.0, "Applied hub torque, held over the communication step",
              "N.m"),
+    Variable("theta_time", "input", -1.0,
+             "Time stamp of theta: the time it was taken (the plant's sample_time); "
+             "negative: none (theta is then taken as of the observer's time)", "s"),
+    Variable("tau_time", "input", -1.0,
+             "Time stamp of tau: the time the controller made it for (its tau_time); "
+             "negative: none (tau is taken as held over the coming step)", "s"),
+    Variable("torque_lead", "input", 0.0,
+             "How early the plant applies the torque (its torque_lead): the torque held over "
+             "t -> t + h is the one made for t + torque_lead", "s"),
     Variable("theta_hat", "output", 0.1, "Estimated hub angle", "rad", depends_on=_FEEDTHROUGH),
     Variable("q1_hat", "output", 0.004, "Estimated modal coordinate q1 (the paper's q21)", "m",
              depends_on=_FEEDTHROUGH),
@@ -106,6 +129,10 @@ VARIABLES = (
              depends_on=_FEEDTHROUGH),
     Variable("q1_dot_hat", "output", 0.5, "Estimated rate of q1", "m/s",
              depends_on=_FEEDTHROUGH),
+    # beside the estimates: a master copies the five to the controller as one run
+    Variable("estimate_time", "output", 0.0,
+             "Time stamp of the estimates: the time they are for (the observer's time)", "s",
+             depends_on=()),
     Variable("innovation", "output", 0.0, "Measured minus predicted hub angle", "rad",
              depends_on=_FEEDTHROUGH),
     Variable("kind", "parameter", "luenberger",
@@ -260,6 +287,11 @@ class FlexlinkObserver(TableSlave):
     )
     check_parameters = staticmethod(check_parameters)
 
+    @property
+    def estimate_time(self) -> float:
+        """The estimates' time stamp: the observer's own time."""
+        return self.time
+
     def _in_startup(self, t: float) -> bool:
         return t < self.startup_time - _TIME_TOL
 
@@ -300,6 +332,11 @@ class FlexlinkObserver(TableSlave):
                 )
         except ValueError as exc:
             raise FmuError(str(exc)) from None
+        self._timeline = (MeasurementTimeline(self.core, self.time)
+                          if isinstance(self.core, (LuenbergerCore, KalmanCore)) else None)
+        #: ``(tau_time, tau)`` received at the step before.
+        self._previous_torque = (-1.0, 0.0)
+        self._step = float(self.communication_step)
 
     def on_inputs_changed(self, names: list[str]) -> None:
         # A bad measurement is an error at once; the correction with a good one
@@ -311,9 +348,13 @@ class FlexlinkObserver(TableSlave):
         """Correct the prediction at t_k with theta at t_k; publish the corrected
         estimate (current-estimator form) or the prediction itself (prediction form)."""
         core = self.core
-        estimate = core.correct(self.theta)
-        if self._predicting:
-            estimate = core.prior
+        if self.theta_time >= 0.0 and self._timeline is not None:
+            # the lag this master gives the measurement, compensated (see .stamped)
+            estimate = self._timeline.estimate(self.theta, self.theta_time, self._step)
+        else:
+            estimate = core.correct(self.theta)
+            if self._predicting:
+                estimate = core.prior
         # plain floats on the hot path
         estimate = core.published(estimate) if self._full_state else estimate.tolist()
         self._check_bound(estimate, self.time)
@@ -322,13 +363,33 @@ class FlexlinkObserver(TableSlave):
 
     def step(self, current_time: float, step_size: float) -> None:
         core = self.core
-        if isinstance(core, (LuenbergerCore, KalmanCore)):  # checked once corrected
+        self._step = step_size
+        if self._timeline is not None and self.theta_time >= 0.0:
+            self._timeline.predict(self._torque_held(current_time, step_size), step_size,
+                                   self._in_startup(current_time + step_size),
+                                   current_time + step_size)
+        elif isinstance(core, (LuenbergerCore, KalmanCore)):  # checked once corrected
             core.predict(self.tau, step_size, self._in_startup(current_time + step_size))
         else:
             # The sliding-mode kind integrates the estimate itself: a divergence
             # is reported by the step that diverged.
             estimate = core.predict(self.theta, self.tau, step_size)
             self._check_bound(estimate.tolist(), current_time + step_size)
+
+    def _torque_held(self, t: float, h: float) -> float:
+        """The torque the plant holds over ``t -> t + h``: the one made for ``t`` plus the
+        plant's lead, the current input or the one before (a master that steps the
+        controller before the observer hands it the next one already); without a stamp,
+        the input."""
+        tau, stamp = self.tau, self.tau_time
+        if stamp < 0.0:
+            return tau
+        lead = self.torque_lead
+        wanted = t + round(lead / h) * h if lead else t
+        previous, self._previous_torque = self._previous_torque, (stamp, tau)
+        if abs(stamp - wanted) < 0.5 * h or abs(previous[0] - wanted) >= 0.5 * h:
+            return tau
+        return previous[1]
 
     @staticmethod
     def _check_bound(estimate: list[float], t: float) -> None:

@@ -91,8 +91,10 @@ def plant() -> dict:
     tips = np.array([link.tip(x) for x in states])
     out = dict(zip(PLANT_OUTPUTS[:6], states.T, strict=True))
     out.update(tip_deflection=tips[:, 0], tip_x=tips[:, 1], tip_y=tips[:, 2],
-               energy=np.array([link.energy(x) for x in states]))
-    write_run("FlexlinkPlant", {"tau": tau}, out)
+               energy=np.array([link.energy(x) for x in states]),
+               sample_time=t,  # the outputs' time stamp: the time they are for
+               torque_lead=np.zeros(len(t)))  # no stamp on tau: no lead
+    write_run("FlexlinkPlant", {"tau": tau, "tau_time": np.full(len(t), -1.0)}, out)
     return {"theta": states[:, 0], "tau": tau}
 
 
@@ -107,8 +109,14 @@ def controller(model: str) -> None:
         law.advance(float(t[k]), STEP, u[k])
         rows.append([law.outputs(float(t[k + 1]), u[k])[n] for n in names])
     rows = np.array(rows)
-    write_run(model, dict(zip(("theta", "q1", "theta_dot", "q1_dot"), u.T, strict=True)),
-              dict(zip(names, rows.T, strict=True)))
+    # no time stamp (-1): the states are taken as of the controller's time
+    inputs = dict(zip(("theta", "q1", "theta_dot", "q1_dot"), u.T, strict=True))
+    outputs = dict(zip(names, rows.T, strict=True))
+    # the torque's stamp after phi: the common outputs' last, before the FSMC's own
+    outputs = {**{n: outputs[n] for n in names[:3]}, "tau_time": t,
+               **{n: outputs[n] for n in names[3:]}}
+    write_run(model, {**inputs, "state_time": np.full(len(t), -1.0),
+                      "torque_lead": np.zeros(len(t))}, outputs)
 
 
 def observer_run(signals: dict) -> None:
@@ -122,8 +130,13 @@ def observer_run(signals: dict) -> None:
         est.predict(float(tau[k]), STEP)       # doStep: predict ...
         rows.append([*est.correct(float(theta[k])), est.innovation])  # ... theta_k held
     rows = np.array(rows)
-    write_run("FlexlinkObserver", {"theta": theta, "tau": tau},
-              dict(zip(OBSERVER_OUTPUTS, rows.T, strict=True)))
+    # no time stamp on theta (-1): taken as of the observer's time; the estimates are for it
+    write_run("FlexlinkObserver", {"theta": theta, "tau": tau,
+                                   "theta_time": np.full(len(t), -1.0),
+                                   "tau_time": np.full(len(t), -1.0),
+                                   "torque_lead": np.zeros(len(t))},
+              {**dict(zip(OBSERVER_OUTPUTS[:4], rows.T[:4], strict=True)), "estimate_time": t,
+               "innovation": rows.T[4]})
 
 
 def encoder_run(signals: dict) -> None:
@@ -134,7 +147,10 @@ def encoder_run(signals: dict) -> None:
     q = 2.0 * math.pi / 4096
     counted = np.floor(theta / q + 0.5) * q
     out = np.concatenate([counted[:1], counted[:-1]])
-    write_run("FlexlinkEncoder", {"theta": theta}, {"theta_measured": out})
+    # no time stamp on theta (-1): none passed on either
+    none = np.full(len(theta), -1.0)
+    write_run("FlexlinkEncoder", {"theta": theta, "theta_time": none},
+              {"theta_measured": out, "measured_time": none})
 
 
 # ------------------------------------------------------------- closed-loop figures
