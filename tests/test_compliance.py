@@ -136,9 +136,20 @@ def _without_initial_unknown(fmu: Path, dest: Path, index: int) -> Path:
     return dest
 
 
+def _theta(fmu: Path):
+    """The plant's ``theta`` in its model description (FMI 2.0 index from 1, and the
+    value reference)."""
+    from fmpy import read_model_description
+
+    variables = read_model_description(str(fmu)).modelVariables
+    index = next(i for i, v in enumerate(variables, start=1) if v.name == "theta")
+    return index, variables[index - 1].valueReference
+
+
 def test_check_fails_on_an_output_missing_from_initial_unknowns(all_fmus, tmp_path):
-    # theta is the plant's second variable (index 2): drop it from InitialUnknowns
-    broken = _without_initial_unknown(all_fmus["plant"], tmp_path / "FlexlinkPlant.fmu", 2)
+    # drop theta, an output, from InitialUnknowns
+    broken = _without_initial_unknown(all_fmus["plant"], tmp_path / "FlexlinkPlant.fmu",
+                                      _theta(all_fmus["plant"])[0])
     report = check_fmu(broken, checks=list(STATIC_CHECKS))
     result = report.result("structure.initial-unknowns")
     assert result.status == "fail"
@@ -278,7 +289,8 @@ def test_check_fails_on_an_fmi3_output_missing_from_initial_unknowns(fmi3_fmus, 
         for info in zin.infolist():
             data = zin.read(info)
             if info.filename == "modelDescription.xml":
-                entry = b'<InitialUnknown valueReference="1" />'  # theta
+                theta = _theta(fmi3_fmus["plant"])[1]
+                entry = f'<InitialUnknown valueReference="{theta}" />'.encode()
                 assert entry in data
                 data = data.replace(entry, b"", 1)
             zout.writestr(info, data)

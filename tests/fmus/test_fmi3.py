@@ -242,8 +242,12 @@ def _inputs(key: str, t: np.ndarray) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("key", sorted(FMU_SPECS))
 def test_simulate_fmu_gives_the_fmi2_twins_outputs_bit_for_bit(all_fmus, fmi3_fmus, key):
+    from flexlink.orchestrator.system import TIME_STAMP_INPUTS
+
     variables = FMU_SPECS[key].slave_class().VARIABLES
-    inputs = [v.name for v in variables if v.causality == "input"]
+    # the time stamps left at their start values: each input as of the FMU's own time
+    inputs = [v.name for v in variables
+              if v.causality == "input" and v.name not in TIME_STAMP_INPUTS]
     t = np.arange(0.0, 0.3 + STEP / 2, STEP)
     signals = _inputs(key, t)
     assert sorted(signals) == sorted(inputs)
@@ -427,7 +431,9 @@ def test_a_c_host_runs_an_fmi3_fmu_with_no_environment_lines_as_fmpy_does(c_host
     from flexlink.orchestrator.archive import open_fmu
     from flexlink.orchestrator.fmi import open_instance
 
-    proc = _in_c_host(c_host3, fmi3_fmus["plant"], {}, "0", "50", "1", "300")
+    variables = {v.name: v for v in open_fmu(fmi3_fmus["plant"]).description.modelVariables}
+    tau_vr, theta_vr = variables["tau"].valueReference, variables["theta"].valueReference
+    proc = _in_c_host(c_host3, fmi3_fmus["plant"], {}, str(tau_vr), "50", str(theta_vr), "300")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     words = proc.stdout.split()
     theta, status = float(words[words.index("output") + 1]), int(words[words.index("status") + 1])
