@@ -153,14 +153,7 @@ def readme_text(spec, models: dict[str, str], ssp_name: str, master: str,
         "`ParameterBindings` before initialization, connect as listed, and step all of them "
         f"at {step:g} s with the schedule above.",
         "",
-        "| from | to |",
-        "| --- | --- |",
-        *[f"| `{c.source}` | `{c.target}` |" for c in spec.connections],
-        "",
-        "| component | parameter | value |",
-        "| --- | --- | --- |",
-        *[f"| `{n}` | `{k}` | {v!r} |" for n, i in spec.instances.items()
-          for k, v in i.parameters.items()],
+        *_loop_tables(spec),
         "",
         "## Reference runs",
         "",
@@ -251,14 +244,7 @@ def readme_text_fmi3(spec, models: dict[str, str], master: str, parameter_set) -
         "| --- | --- |",
         *[f"| `{n}` | `{models[i.fmu]}.fmu` |" for n, i in spec.instances.items()],
         "",
-        "| from | to |",
-        "| --- | --- |",
-        *[f"| `{c.source}` | `{c.target}` |" for c in spec.connections],
-        "",
-        "| component | parameter | value |",
-        "| --- | --- | --- |",
-        *[f"| `{n}` | `{k}` | {v!r} |" for n, i in spec.instances.items()
-          for k, v in i.parameters.items()],
+        *_loop_tables(spec),
         "",
         "## Reference runs",
         "",
@@ -280,3 +266,17 @@ def readme_text_fmi3(spec, models: dict[str, str], master: str, parameter_set) -
         "",
     ]
     return "\n".join(lines)
+
+
+def _loop_tables(spec) -> list[str]:
+    """The loop's connections and its components' parameters, as two Markdown tables."""
+    return [
+        "| from | to |",
+        "| --- | --- |",
+        *[f"| `{c.source}` | `{c.target}` |" for c in spec.connections],
+        "",
+        "| component | parameter | value |",
+        "| --- | --- | --- |",
+        *[f"| `{n}` | `{k}` | {v!r} |" for n, i in spec.instances.items()
+          for k, v in i.parameters.items()],
+    ]
