@@ -221,6 +221,20 @@ def _format(value, type_: str) -> str:
     return str(value)
 
 
+
+def _variable_attributes(vr: int, var) -> dict[str, str]:
+    """The attributes of a variable's element common to FMI 2.0 and 3.0."""
+    attrs = {
+        "name": var.name,
+        "valueReference": str(vr),
+        "description": var.description,
+        "causality": var.causality,
+        "variability": var.resolved_variability,
+    }
+    if var.initial is not None:
+        attrs["initial"] = var.initial
+    return attrs
+
 def model_description_xml(slave_class, model_identifier: str, guid: str, version: str) -> bytes:
     """Write an FMI 2.0 co-simulation model description from a slave class.
 
@@ -265,15 +279,7 @@ def model_description_xml(slave_class, model_identifier: str, guid: str, version
     index = {}
     for vr, var in enumerate(variables):
         index[var.name] = vr + 1
-        attrs = {
-            "name": var.name,
-            "valueReference": str(vr),
-            "description": var.description,
-            "causality": var.causality,
-            "variability": var.resolved_variability,
-        }
-        if var.initial is not None:
-            attrs["initial"] = var.initial
+        attrs = _variable_attributes(vr, var)
         sv = SubElement(mv, "ScalarVariable", attrs)
         type_attrs = {}
         if var.unit:
@@ -372,15 +378,7 @@ def model_description_xml3(slave_class, model_identifier: str, token: str,
                {k: _format(v, "Real") for k, v in slave_class.DEFAULT_EXPERIMENT.items()})
     mv = SubElement(root, "ModelVariables")
     for vr, var in enumerate(variables):
-        attrs = {
-            "name": var.name,
-            "valueReference": str(vr),
-            "description": var.description,
-            "causality": var.causality,
-            "variability": var.resolved_variability,
-        }
-        if var.initial is not None:
-            attrs["initial"] = var.initial
+        attrs = _variable_attributes(vr, var)
         if var.unit and var.type == "Real":
             attrs["unit"] = var.unit
         for bound in ("min", "max"):
