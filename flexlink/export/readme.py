@@ -58,6 +58,18 @@ result = simulate_ssp("{ssp}", stop_time={stop!r}, step_size={step!r}, parameter
 ```'''
 
 
+#: How to run one FMU as its reference run was made (either standard).
+_FMPY_REFERENCE_RUN = [
+    "```python",
+    "from fmpy import simulate_fmu",
+    "from fmpy.util import read_csv",
+    "",
+    "result = simulate_fmu(\"<Model>.fmu\", input=read_csv(\"<Model>_in.csv\"),",
+    "                      stop_time=<StopTime>, output_interval=<StepSize>)",
+    "```",
+]
+
+
 def _parameter_set_text(master: str, step: float, parameter_set) -> list[str]:
     if parameter_set is None:
         listed = validated_steps_text(master)
@@ -166,13 +178,7 @@ def readme_text(spec, models: dict[str, str], ssp_name: str, master: str,
         "communication points, so linear interpolation gives the same values). Compare "
         "within `RelTol` times each signal's peak magnitude, e.g.",
         "",
-        "```python",
-        "from fmpy import simulate_fmu",
-        "from fmpy.util import read_csv",
-        "",
-        "result = simulate_fmu(\"<Model>.fmu\", input=read_csv(\"<Model>_in.csv\"),",
-        "                      stop_time=<StopTime>, output_interval=<StepSize>)",
-        "```",
+        *_FMPY_REFERENCE_RUN,
         "",
     ]
     return "\n".join(lines)
@@ -256,13 +262,7 @@ def readme_text_fmi3(spec, models: dict[str, str], master: str, parameter_set) -
         "Inputs are held over each step; the rows are the communication points. Compare "
         "within `RelTol` times each signal's peak magnitude, e.g.",
         "",
-        "```python",
-        "from fmpy import simulate_fmu",
-        "from fmpy.util import read_csv",
-        "",
-        "result = simulate_fmu(\"<Model>.fmu\", input=read_csv(\"<Model>_in.csv\"),",
-        "                      stop_time=<StopTime>, output_interval=<StepSize>)",
-        "```",
+        *_FMPY_REFERENCE_RUN,
         "",
     ]
     return "\n".join(lines)
