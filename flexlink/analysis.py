@@ -15,10 +15,14 @@ plant
 observer
     the Luenberger estimator of :mod:`flexlink.fmus.observer.luenberger` on the
     one-mode nominal model (:func:`flexlink.nominal.linearise`, ZOH, its gain from
-    the same placement): state ``xbar_k`` (the prior), ``xbar_(k+1) = Ad xhat_k +
+    the same placement) or the steady-state Kalman estimator of
+    :mod:`flexlink.fmus.observer.kalman` on the test-bed model (``kind =
+    "kalman"``: the link with ``model_modes`` modes, its gain from the same
+    Riccati solution): state ``xbar_k`` (the prior), ``xbar_(k+1) = Ad xhat_k +
     Bd tau_k`` with ``xhat_k = (I - L C) xbar_k + L theta_k``. Current-estimator
     form: outputs ``xhat_k`` (feedthrough from ``theta``); prediction-estimator
-    form (``prediction_estimator``): outputs ``xbar_k``, no feedthrough.
+    form (``prediction_estimator``): outputs ``xbar_k``, no feedthrough. (The
+    estimators' start-up stage is over near the set-point.)
 controller
     the sliding-mode law inside its boundary layer, where it is linear and the
     same for the CSMC and the FSMC: ``kbar = lambda Phi`` (eq. 22), so
@@ -82,13 +86,16 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from .fmus.observer.design import C_THETA, check_poles, place_current_estimator
+from .fmus.observer.kalman import KalmanCore, measurement_variance
 from .fmus.observer.luenberger import DEFAULT_POLES
+from .fmus.observer.slave import VARIABLES as _OBSERVER_VARIABLES
 from .nominal import DesignModel, linearise, zoh
 from .orchestrator.system import preset
 from .physics import LinkModel, LinkParameters
 
 __all__ = [
     "MASTERS",
+    "OBSERVER_KINDS",
     "PHASES",
     "Block",
     "LoopDesign",
@@ -112,6 +119,19 @@ PHASES = ("boundary-layer", "reaching")
 
 #: Eigenvalues below this modulus are the exact zeros of the delay and hold states.
 _ZERO = 1e-9
+
+#: The observer FMU's parameter defaults (its one variable table).
+_OBSERVER_DEFAULTS = {v.name: v.start for v in _OBSERVER_VARIABLES if v.causality == "parameter"}
+#: The observer kinds the analysis models.
+OBSERVER_KINDS = ("luenberger", "kalman")
+
+
+def _kalman_measurement_var(observer: Mapping[str, Any]) -> float:
+    """The Kalman kind's ``R`` from observer FMU parameters (defaults: the FMU's)."""
+    given = {**_OBSERVER_DEFAULTS, **observer}
+    return measurement_variance(float(given["measurement_noise_floor"]),
+                                float(given["measurement_resolution"]),
+                                float(given["measurement_noise_std"]))
 
 
 @dataclass(frozen=True)
@@ -148,7 +168,7 @@ class LoopDesign:
         Where the controller's states come from (as in ``preset``). On true states
         the observer runs alongside but is not in the loop.
     observer_poles : sequence of complex
-        Continuous-time poles of the estimation error [rad/s].
+        Continuous-time poles of the estimation error [rad/s] (Luenberger kind).
     prediction_estimator : bool
         The observer's output form (the FMU parameter of that name).
     predict_steps : {0, 1}
@@ -158,6 +178,12 @@ class LoopDesign:
     coupling_scale, modal_damping, hub_damping : float
         The controllers' parameters of those names (the equivalent control's
         model terms; the paper's 1, 0, 0 by default).
+    observer_kind : {"luenberger", "kalman"}
+        The observer FMU's ``kind``.
+    model_modes, measurement_var, process_noise
+        The Kalman kind's model and noise model: its ``model_modes``, ``R`` [rad^2]
+        (:func:`~flexlink.fmus.observer.kalman.measurement_variance`) and the hub and
+        modal spectral densities (the FMU's defaults by default).
     """
 
     step: float
@@ -170,6 +196,11 @@ class LoopDesign:
     coupling_scale: float = 1.0
     modal_damping: float = 0.0
     hub_damping: float = 0.0
+    observer_kind: str = "luenberger"
+    model_modes: int = int(_OBSERVER_DEFAULTS["model_modes"])
+    measurement_var: float = _kalman_measurement_var({})
+    process_noise: tuple[float, float] = (float(_OBSERVER_DEFAULTS["process_noise_hub"]),
+                                          float(_OBSERVER_DEFAULTS["process_noise_modal"]))
 
     def __post_init__(self) -> None:
         problems = []
@@ -183,6 +214,9 @@ class LoopDesign:
             problems.append(f"predict_steps = {self.predict_steps!r}: allowed: 0, 1")
         if not (math.isfinite(self.lam) and self.lam > 0.0):
             problems.append(f"lambda = {self.lam!r}: must be finite and > 0")
+        if self.observer_kind not in OBSERVER_KINDS:
+            problems.append(f"observer kind = {self.observer_kind!r}: allowed: "
+                            f"{', '.join(OBSERVER_KINDS)}")
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -199,7 +233,9 @@ class LoopDesign:
             ``{role: {FMU parameter: value}}`` (the layout of
             :class:`flexlink.orchestrator.parameter_sets.ParameterSet`): the
             observer's ``flex_pole_re``, ``flex_pole_im``, ``rigid_pole_1``,
-            ``rigid_pole_2``, ``prediction_estimator``; the controller's
+            ``rigid_pole_2``, ``prediction_estimator``, ``kind`` and the Kalman
+            kind's ``model_modes``, ``measurement_*`` and ``process_noise_*``; the
+            controller's
             ``lambda``, ``predict_steps``, ``coupling_scale``, ``modal_damping``
             and ``hub_damping``. Other parameters do not enter the linear loop
             (the approach reference and the feedforward are inputs to it).
@@ -213,8 +249,15 @@ class LoopDesign:
         poles = (complex(re, im), complex(re, -im),
                  complex(observer.get("rigid_pole_1", default[2])),
                  complex(observer.get("rigid_pole_2", default[3])))
+        kalman = {"observer_kind": str(observer.get("kind", _OBSERVER_DEFAULTS["kind"])),
+                  "model_modes": int(observer.get("model_modes",
+                                                  _OBSERVER_DEFAULTS["model_modes"])),
+                  "measurement_var": _kalman_measurement_var(observer),
+                  "process_noise": tuple(float(observer.get(name, _OBSERVER_DEFAULTS[name]))
+                                         for name in ("process_noise_hub",
+                                                      "process_noise_modal"))}
         return cls(step=float(step), plant_modes=int(plant_modes), states=states,
-                   observer_poles=poles,
+                   observer_poles=poles, **kalman,
                    prediction_estimator=bool(observer.get("prediction_estimator", False)),
                    predict_steps=int(controller.get("predict_steps", 0)),
                    lam=float(controller.get("lambda", 40.0)),
@@ -349,17 +392,35 @@ def plant_block(plant_modes: int, h: float, youngs_modulus: float | None = None,
 
 
 def observer_block(h: float, poles: Sequence[complex] = DEFAULT_POLES,
-                   prediction_estimator: bool = False) -> Block:
-    """The Luenberger observer at step ``h``; inputs ``theta, tau``, outputs the estimates."""
-    ad, bd = _design_zoh(h)
-    gain = place_current_estimator(ad, check_poles(poles, "observer poles"), h)
-    correct = np.eye(4) - np.outer(gain, C_THETA)
+                   prediction_estimator: bool = False, kind: str = "luenberger",
+                   model_modes: int = 2, measurement_var: float | None = None,
+                   process_noise: tuple[float, float] | None = None) -> Block:
+    """The observer at step ``h``; inputs ``theta, tau``, outputs the estimates.
+
+    ``kind = "luenberger"``: ``poles`` on the one-mode nominal model; ``"kalman"``:
+    :class:`~flexlink.fmus.observer.kalman.KalmanCore`'s steady-state gain on the link
+    with ``model_modes`` modes, ``measurement_var`` and ``process_noise`` (the FMU's
+    defaults if ``None``); its published estimates are the model's first four states.
+    """
+    if kind == "kalman":
+        core = KalmanCore(model_modes,
+                          _kalman_measurement_var({}) if measurement_var is None
+                          else measurement_var,
+                          LoopDesign.process_noise if process_noise is None else process_noise)
+        ad, bd, _, gain = core.matrices(h)
+        c_theta, published = core.c, list(core.index)
+    else:
+        ad, bd = _design_zoh(h)
+        gain = place_current_estimator(ad, check_poles(poles, "observer poles"), h)
+        c_theta, published = C_THETA, [0, 1, 2, 3]
+    size = len(gain)
+    correct = np.eye(size) - np.outer(gain, c_theta)
     a = ad @ correct
     b = np.column_stack([ad @ gain, bd])
     if prediction_estimator:
-        c, d = np.eye(4), np.zeros((4, 2))
+        c, d = np.eye(size)[published], np.zeros((4, 2))
     else:
-        c, d = correct, np.column_stack([gain, np.zeros(4)])
+        c, d = correct[published], np.column_stack([gain[published], np.zeros(4)])
     return Block(a, b, c, d, ("theta", "tau"),
                  ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat"))
 
@@ -385,7 +446,9 @@ def _wiring(design: LoopDesign, phase: str, plant: Mapping[str, float] | None = 
         "plant": plant_block(design.plant_modes, design.step, plant.get("youngs_modulus"),
                              plant.get("payload_mass")),
         "observer": observer_block(design.step, design.observer_poles,
-                                   design.prediction_estimator),
+                                   design.prediction_estimator, design.observer_kind,
+                                   design.model_modes, design.measurement_var,
+                                   design.process_noise),
         "controller": controller_block(design.step, design.lam, design.predict_steps, phase,
                                        design.coupling_scale, design.modal_damping,
                                        design.hub_damping),

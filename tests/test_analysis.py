@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from flexlink.fmus.build import cached_fmu
 from flexlink.fmus.controllers.sliding import SlidingModeCore, SmcParameters
+from flexlink.fmus.observer.kalman import KalmanCore
 from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.parameter_sets import VALIDATED_SETS, bind_set, validated_set
@@ -28,6 +29,7 @@ from flexlink.analysis import (
     analyse,
     closed_loop_matrix,
     law_gain,
+    observer_block,
     plant_block,
 )
 from flexlink.physics import LinkModel, LinkParameters
@@ -132,6 +134,44 @@ def test_bad_input_is_refused_naming_the_field():
         assert fragment in str(err.value)
     with pytest.raises(ValueError, match="negative real part"):
         analyse(LoopDesign(STEP, observer_poles=(1.0, -2.0, -3.0, -4.0)), "jacobi")
+
+
+# ---------------------------------------------------------- the Kalman kind
+@pytest.mark.parametrize("master", ["gauss-seidel", "jacobi"])
+def test_a_kalman_observer_on_the_plants_own_model_separates(master):
+    """The separation principle: with the Kalman kind on the two-mode test-bed model
+    (the plant's own linearisation), the loop on the estimates has the eigenvalues of the
+    loop on the true states (where the observer runs alongside, out of the loop), to
+    rounding, on either schedule; and the observer's own are its error dynamics
+    ``(I - M C) Ad`` (:meth:`KalmanCore.error_matrix`)."""
+    switches = {"observer": {"kind": "kalman", "prediction_estimator": master == "jacobi"},
+                "controller": {"predict_steps": int(master == "jacobi")}}
+    on_estimates, on_true = (
+        np.sort_complex(analyse(LoopDesign.from_parameters(STEP, 2, states, switches),
+                                master).eigenvalues) for states in ("observer", "true"))
+    np.testing.assert_allclose(on_estimates, on_true, rtol=0, atol=1e-12)
+    block = observer_block(STEP, kind="kalman")
+    error = KalmanCore().error_matrix(STEP)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(block.a)),
+                               np.sort_complex(np.linalg.eigvals(error)), rtol=0, atol=1e-12)
+
+
+def test_the_kalman_kind_follows_its_fmu_parameters():
+    """``from_parameters`` reads the kind and its noise model; a coarser sensor (larger
+    ``R``) makes a slower estimator: the error dynamics' radius grows."""
+    fine = LoopDesign.from_parameters(STEP, 2, "observer", {"observer": {"kind": "kalman"}})
+    coarse = LoopDesign.from_parameters(STEP, 2, "observer", {"observer": {
+        "kind": "kalman", "measurement_resolution": 2 * math.pi / 4096}})
+    assert fine.observer_kind == "kalman" and fine.measurement_var == pytest.approx(1e-10)
+    assert coarse.measurement_var == pytest.approx(1e-10 + (2 * math.pi / 4096) ** 2 / 12)
+
+    def radius(design):
+        block = observer_block(STEP, kind="kalman", measurement_var=design.measurement_var)
+        return np.abs(np.linalg.eigvals(block.a)).max()
+
+    assert radius(coarse) > radius(fine)
+    with pytest.raises(ValueError, match="observer kind = 'sliding-mode'"):
+        LoopDesign(STEP, observer_kind="sliding-mode")
 
 
 # ---------------------------------------------------------- the parameter sets
