@@ -86,7 +86,7 @@ import numpy as np
 from scipy.linalg import block_diag
 
 from .fmus.observer.design import C_THETA, check_poles, place_current_estimator
-from .fmus.observer.kalman import KalmanCore, measurement_variance
+from .fmus.observer.kalman import KalmanCore, measurement_variance, model_modes_for
 from .fmus.observer.luenberger import DEFAULT_POLES
 from .fmus.observer.slave import VARIABLES as _OBSERVER_VARIABLES
 from .nominal import DesignModel, linearise, zoh
@@ -393,17 +393,19 @@ def plant_block(plant_modes: int, h: float, youngs_modulus: float | None = None,
 
 def observer_block(h: float, poles: Sequence[complex] = DEFAULT_POLES,
                    prediction_estimator: bool = False, kind: str = "luenberger",
-                   model_modes: int = 2, measurement_var: float | None = None,
+                   model_modes: int = 0, measurement_var: float | None = None,
                    process_noise: tuple[float, float] | None = None) -> Block:
     """The observer at step ``h``; inputs ``theta, tau``, outputs the estimates.
 
     ``kind = "luenberger"``: ``poles`` on the one-mode nominal model; ``"kalman"``:
     :class:`~flexlink.fmus.observer.kalman.KalmanCore`'s steady-state gain on the link
-    with ``model_modes`` modes, ``measurement_var`` and ``process_noise`` (the FMU's
-    defaults if ``None``); its published estimates are the model's first four states.
+    with ``model_modes`` modes (0: as many as ``h`` resolves,
+    :func:`~flexlink.fmus.observer.kalman.model_modes_for`), ``measurement_var`` and
+    ``process_noise`` (the FMU's defaults if ``None``); its published estimates are the
+    model's first four states.
     """
     if kind == "kalman":
-        core = KalmanCore(model_modes,
+        core = KalmanCore(model_modes_for(h, model_modes),
                           _kalman_measurement_var({}) if measurement_var is None
                           else measurement_var,
                           LoopDesign.process_noise if process_noise is None else process_noise)

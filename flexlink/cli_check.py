@@ -27,11 +27,11 @@ __all__ = ["check"]
                    "its own standard).")
 def check(fmus: tuple[str, ...], as_json: bool, ref_dir: Path | None, cycles: int,
           fmi: str) -> None:
-    """Check FMI 2.0 or 3.0 co-simulation FMUs: flexlink's five by default.
+    """Check FMI 2.0 or 3.0 co-simulation FMUs: all of flexlink's by default.
 
     FMU is a path to a .fmu file or the name of one of flexlink's FMUs (plant, csmc,
-    fsmc, observer, encoder; built on demand, for --fmi). Exits with status 1 when any
-    check fails.
+    fsmc, observer, kalman_observer, encoder; built on demand, for --fmi). Exits with
+    status 1 when any check fails.
     """
     from flexlink.compliance import check_fmus, format_table
     from flexlink.fmus.build import FMU_SPECS, cached_fmu

@@ -292,8 +292,9 @@ def worst_case_decay(design: Design, envelope: Envelope = DEFAULT_ENVELOPE,
 
     The loop of :func:`flexlink.analysis.analyse` (on ``master``, inside the boundary
     layer) with the design's law and observer poles on that master over the
-    parameter set validated for ``master`` at ``step``, as a run binds them (the
-    Jacobi set's predictions), on the plant at each point of a ``points`` x ``points``
+    parameter set validated for ``master`` at ``step``, as a run binds them (on the
+    loop without time stamps: with the switches of the form the stamps give, which the
+    analysis models), on the plant at each point of a ``points`` x ``points``
     grid spanning the envelope (corners included). Negative: some point is unstable.
 
     Returns
@@ -304,15 +305,15 @@ def worst_case_decay(design: Design, envelope: Envelope = DEFAULT_ENVELOPE,
     import numpy as np
 
     from .analysis import LoopDesign, analyse
-    from .orchestrator.parameter_sets import validated_set
+    from .orchestrator.job import roles_of
+    from .orchestrator.parameter_sets import bind_set, validated_set
+    from .orchestrator.system import drop_time_stamps, preset
 
-    parameter_set = validated_set(master, step)
-    bound = parameter_set.parameters if parameter_set is not None else {}
-    own = design.parameters_for(master)
-    law = {**bound.get("controller", {}), **own.get("csmc", {})}
-    observer = {**bound.get("observer", {}), **own.get("observer", {})}
-    loop = LoopDesign.from_parameters(step, plant_modes, states,
-                                      {"controller": law, "observer": observer})
+    spec = drop_time_stamps(preset("csmc", states, plant_modes, step=step, stop=max(step, 1.0)))
+    apply_design(spec, design, master)
+    bind_set(spec, roles_of(spec), validated_set(master, step))
+    loop = LoopDesign.from_parameters(step, plant_modes, states, {
+        role: spec.instances[role].parameters for role in ("controller", "observer")})
     names = list(envelope.factors)
     axes = [np.linspace(*envelope.bounds(n), points) for n in names]
     grid = [dict(zip(names, map(float, values), strict=True))

@@ -189,6 +189,7 @@ FMU_SPECS: dict[str, FmuSpec] = {
         FmuSpec("FlexlinkCsmc", "csmc", "fmus.controllers.slave"),
         FmuSpec("FlexlinkFsmc", "fsmc", "fmus.controllers.slave"),
         FmuSpec("FlexlinkObserver", "observer", "fmus.observer.slave"),
+        FmuSpec("FlexlinkKalmanObserver", "kalman_observer", "fmus.observer.slave"),
         FmuSpec("FlexlinkEncoder", "encoder", "fmus.encoder.slave"),
     )
 }
@@ -553,6 +554,7 @@ _EXPONENTIAL_RUNS: dict[str, tuple[dict, ...]] = {
     "csmc": ({"predict_steps": 1},),
     "fsmc": ({"predict_steps": 1},),
     "observer": ({}, {"kind": "kalman"}, {"kind": "kalman", "model_modes": 1}),
+    "kalman_observer": ({}, {"model_modes": 1}),
 }
 
 

@@ -30,7 +30,7 @@ from .results import ResultsWriter, write_csv
 from .run_folder import RunFolder
 from .sizes import MAX_OUTPUT, human_bytes, output_size, size_problem
 from .stopping import StopRequest, exit_code_for
-from .system import CONTROLLERS, SystemSpec
+from .system import CONTROLLERS, OBSERVERS, SystemSpec
 
 __all__ = ["JobOutcome", "ResultsWriteError", "run_job", "run_in_folder", "summarise_job",
            "job_summary", "roles_of", "set_point_of", "write_csv", "strict_json",
@@ -66,7 +66,7 @@ def roles_of(spec: SystemSpec) -> dict[str, str]:
             roles.setdefault("plant", name)
         elif inst.fmu == "encoder":
             roles.setdefault("sensor", name)
-        elif inst.fmu == "observer":
+        elif inst.fmu in OBSERVERS:
             roles.setdefault("observer", name)
         elif inst.fmu in CONTROLLERS:
             roles.setdefault("controller", name)

@@ -29,9 +29,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import ConfigError
-from .system import Binding, SystemSpec
+from .system import TIME_STAMP_INPUTS, Binding, SystemSpec
 
-__all__ = ["ParameterSet", "VALIDATED_SETS", "validated_set", "validated_steps",
+__all__ = ["ParameterSet", "LOOP_SET", "JACOBI_SWITCHES", "wires_time_stamps",
+           "VALIDATED_SETS", "validated_set", "validated_steps",
            "validated_steps_text", "bind_set", "sensor_measurement_model",
            "SENSOR_OBSERVER_KIND", "DEFAULT_CAUSES"]
 
@@ -60,12 +61,53 @@ class ParameterSet:
         ``{role: {parameter: value}}`` on top of the FMUs' defaults.
     evidence : str
         What validates it (the test that checks it).
+    unstamped : dict
+        ``{role: {parameter: value}}`` bound too on a system that does not wire the
+        time stamps: the switches that give it, on this master, the compensation the
+        stamped FMUs make themselves (the predictions of a Jacobi master).
     """
 
     master: str
     step: float
     parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
     evidence: str = ""
+    unstamped: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def loop_parameters(self) -> dict[str, dict[str, Any]]:
+        """``{role: {parameter: value}}`` of the loop the FMUs run with the set on its
+        master: the parameters and the switches of :attr:`unstamped`, which the time
+        stamps amount to (the form :mod:`flexlink.analysis` models)."""
+        merged = {role: dict(values) for role, values in self.parameters.items()}
+        for role, values in self.unstamped.items():
+            merged.setdefault(role, {}).update(values)
+        return merged
+
+
+#: The loop set: one FMU set for every master schedule (the exported loop). The
+#: Kalman kind of observer, whose model (the test-bed link, two modes) sees the second
+#: elastic mode that a Jacobi master's step of delay destabilises through the
+#: Luenberger kind's one-mode model (flexlink.analysis: radius 0.9938 against 1.095,
+#: two modes, observer). With the time stamps wired (every preset and export) the FMUs
+#: see the lag each master gives them and compensate it themselves.
+LOOP_SET: dict[str, dict[str, Any]] = {"observer": {"kind": "kalman"}}
+
+#: What the time stamps do on a Jacobi master, as switches for a system that does not
+#: wire them: the observer's prediction form and the controllers' one-step prediction
+#: (the same loop, tests/orchestrator/test_time_stamps.py).
+JACOBI_SWITCHES: dict[str, dict[str, Any]] = {
+    "observer": {"prediction_estimator": True},
+    "controller": {"predict_steps": 1},
+}
+
+_JACOBI_EVIDENCE = (
+    "the loop set: studies/master_lag.py, all 8 loops (ideal sensor and 12-bit encoder) "
+    "on flexlink's three schedules, libcosim and fmpy's simulate_ssp against flexlink's "
+    "Gauss-Seidel run of the same set; tests/orchestrator/test_parameter_sets.py "
+    "holds each run to its bands. flexlink.analysis: stable in both phases of the law "
+    "on both plants (tests/test_analysis.py).")
+
+def _copied(parameters: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    return {role: dict(values) for role, values in parameters.items()}
 
 
 #: Every validated set. Gauss-Seidel runs the FMUs' defaults.
@@ -82,32 +124,9 @@ VALIDATED_SETS: tuple[ParameterSet, ...] = (
                  "studies/master_lag.py: all 8 loops within the bands of the Gauss-Seidel loop"),
     ParameterSet("step-then-pass", 0.5e-3, {}, "studies/master_lag.py: all 8 loops within the "
                                                "bands of the Gauss-Seidel loop"),
-    ParameterSet(
-        "jacobi", 1e-3,
-        {"observer": {"prediction_estimator": True, "flex_pole_re": -197.0,
-                      "flex_pole_im": 465.0, "rigid_pole_1": -400.0, "rigid_pole_2": -500.0,
-                      # chosen and validated before the observer had a start-up stage
-                      # (issue 15): its poles sit on a stripe of the start transient's
-                      # phase, so the set keeps running without one
-                      "startup_time": 0.0},
-         "controller": {"predict_steps": 1}},
-        "the paper's step; each component predicts over the step its Jacobi stage delays "
-        "(no output feeds through, so the master adds no delay), observer poles "
-        "-197 +- 465j (505 rad/s, zeta 0.39), -400, -500. flexlink.analysis: radius "
-        "0.9984 / 0.9983 (one / two modes, observer; boundary layer), 0.9885 / 0.9884 "
-        "(reaching phase), against 1.0004 / 1.062 unbound. tests/orchestrator/"
-        "test_parameter_sets.py: all 8 loops, 5 s, on flexlink's Jacobi schedule, "
-        "libcosim and fmpy's simulate_ssp: settling within 0.74 % of Gauss-Seidel, peaks "
-        "within 8.4 %, final hub angle within 1.2e-4 rad. Chosen on a grid: the peaks "
-        "follow the phase of the observer's start transient at the switch-on (0.02 s), "
-        "so the usable poles lie on narrow stripes (about +-5 rad/s); these sit on one, "
-        "with the largest linear margin of the stripe points found (second elastic mode "
-        "decaying at 20 /s or more in both phases). Its poles destabilise Gauss-Seidel "
-        "(tests/test_analysis.py). Validated against the Gauss-Seidel loop of the "
-        "observer's defaults before issue 15 (no start-up stage, poles -175 +- 303j, -250, "
-        "-300); issue 15's defaults lowered the Gauss-Seidel observer loop's peaks to at "
-        "most 1.12x the true-state loop's, and this set's are up to 1.94x those (with the "
-        "start-up stage: 1.19x): a re-tune with the start-up stage is open."),
+    # Jacobi: the loop set (above) at each step it is measured at.
+    *(ParameterSet("jacobi", step, _copied(LOOP_SET), _JACOBI_EVIDENCE, _copied(JACOBI_SWITCHES))
+      for step in (0.5e-3, 1e-3)),
 )
 
 
@@ -141,7 +160,8 @@ def sensor_measurement_model(spec: SystemSpec, roles: dict[str, str]) -> dict[st
     """
     if "sensor" not in roles or "observer" not in roles:
         return {}
-    if spec.instances[roles["observer"]].parameters.get("kind") != "kalman":
+    observer = spec.instances[roles["observer"]]
+    if observer.fmu != "kalman_observer" and observer.parameters.get("kind") != "kalman":
         return {}
     from ..fmus.encoder.core import resolution
     from ..fmus.encoder.slave import VARIABLES as ENCODER_VARIABLES
@@ -170,6 +190,15 @@ def _binds_luenberger_poles(parameter_set: ParameterSet | None,
     return any(name in observer and name not in given for name in _LUENBERGER_POLES)
 
 
+def wires_time_stamps(spec: SystemSpec, roles: Mapping[str, str]) -> bool:
+    """Whether the FMUs see the lag themselves: the controller reads its states' time
+    stamp and the observer (if any) its measurement's."""
+    read = {(c.target_instance, c.target_variable) for c in spec.connections
+            if c.target_variable in TIME_STAMP_INPUTS}
+    return ("controller" in roles and (roles["controller"], "state_time") in read
+            and ("observer" not in roles or (roles["observer"], "theta_time") in read))
+
+
 #: What :func:`bind_set` names as the cause of a binding when the caller does not say
 #: which option it was: the sensor, the step, the parameter set (by cause).
 DEFAULT_CAUSES = {"sensor": "the sensor", "step": "the step", "set": "the parameter set"}
@@ -183,7 +212,9 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
     binds the observer's Luenberger poles) and a Kalman observer's measurement model
     from the encoder's parameters (:func:`sensor_measurement_model`).
 
-    Parameters already given in ``spec`` win over the set (a user's explicit choice).
+    Parameters already given in ``spec`` win over the set (a user's explicit choice),
+    and an observer given Luenberger poles (by a design or the user) keeps the
+    Luenberger kind whatever ``kind`` the set names.
 
     Parameters
     ----------
@@ -213,7 +244,7 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
     made: list[Binding] = []
     if "observer" in roles:
         observer = spec.instances[roles["observer"]]
-        if ("sensor" in roles and "kind" not in observer.parameters
+        if ("sensor" in roles and observer.fmu == "observer" and "kind" not in observer.parameters
                 and not _binds_luenberger_poles(parameter_set, observer.parameters)):
             observer.parameters["kind"] = SENSOR_OBSERVER_KIND
             made.append(Binding(observer.name, "kind", SENSOR_OBSERVER_KIND, named["sensor"]))
@@ -221,7 +252,9 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
         wanted.update({("observer", name): (value, "sensor")
                        for name, value in sensor_measurement_model(spec, roles).items()})
     if parameter_set is not None:
-        for role, values in parameter_set.parameters.items():
+        chosen = (parameter_set.parameters if wires_time_stamps(spec, roles)
+                  else parameter_set.loop_parameters())
+        for role, values in chosen.items():
             if role not in roles:
                 raise ConfigError(f"the {parameter_set.master} parameter set at step "
                                   f"{parameter_set.step!r} s sets the {role}, which this "
@@ -229,6 +262,10 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
             wanted.update({(role, name): (value, "set") for name, value in values.items()})
     for (role, name), (value, cause) in wanted.items():
         instance = spec.instances[roles[role]]
+        if (role, name, cause) == ("observer", "kind", "set") and (
+                instance.fmu == "kalman_observer"  # the kind itself, no parameter
+                or any(pole in instance.parameters for pole in _LUENBERGER_POLES)):
+            continue  # poles given (a design's, the user's): they are the Luenberger kind's
         if name not in instance.parameters:
             instance.parameters[name] = value
             made.append(Binding(instance.name, name, value, named[cause]))

@@ -19,7 +19,7 @@ import numpy as np
 from ..fmus.build import FMU_SPECS
 from .errors import ConfigError, FmuCallError
 from .master import RunResult, communication_points, step_length
-from .system import CONTROLLERS, SystemSpec
+from .system import CONTROLLERS, OBSERVERS, SystemSpec
 
 __all__ = ["run_reference"]
 
@@ -27,8 +27,10 @@ _ORDER = ("plant", "sensor", "observer", "controller")
 
 
 def _role(fmu: str) -> str | None:
-    if fmu in ("plant", "observer"):
+    if fmu == "plant":
         return fmu
+    if fmu in OBSERVERS:
+        return "observer"
     if fmu == "encoder":
         return "sensor"
     return "controller" if fmu in CONTROLLERS else None

@@ -45,6 +45,7 @@ __all__ = [
     "Connection",
     "TIME_STAMP_INPUTS",
     "drop_time_stamps",
+    "use_kalman_observer_fmu",
     "InstanceSpec",
     "SystemSpec",
     "Binding",
@@ -55,6 +56,7 @@ __all__ = [
     "apply_parameter",
     "parse_parameter_override",
     "CONTROLLERS",
+    "OBSERVERS",
     "STATE_SOURCES",
     "PLANT_MODES",
     "SENSORS",
@@ -64,6 +66,8 @@ __all__ = [
 ]
 
 CONTROLLERS = ("csmc", "fsmc")
+#: The observer FMUs: every kind, and the Kalman kind alone (all its parameters numbers).
+OBSERVERS = ("observer", "kalman_observer")
 STATE_SOURCES = ("observer", "true")
 PLANT_MODES = (1, 2)
 #: What measures the hub angle for the observer: the plant's own output (``ideal``,
@@ -507,6 +511,25 @@ def drop_time_stamps(spec: SystemSpec) -> SystemSpec:
     ``prediction_estimator`` then decide the form)."""
     spec.connections[:] = [c for c in spec.connections
                            if c.target_variable not in TIME_STAMP_INPUTS]
+    return spec
+
+
+def use_kalman_observer_fmu(spec: SystemSpec) -> SystemSpec:
+    """``spec`` with each observer of the Kalman kind as the Kalman observer FMU (changed in
+    place, returned): the same slave bit for bit, with numbers for all its parameters, for
+    masters that set no String (fmpy's ``simulate_ssp``; CoFmuPy sets every parameter as
+    a Real). An observer given parameters of the other kinds is left as it is."""
+    from ..fmus.observer.slave import KALMAN_VARIABLES
+
+    kalman = {v.name for v in KALMAN_VARIABLES if v.causality == "parameter"}
+    for inst in spec.instances.values():
+        given = inst.parameters
+        if inst.fmu == "observer" and given.get("kind") == "kalman" and set(given) - {
+                "kind"} <= kalman:
+            inst.fmu = "kalman_observer"
+            del given["kind"]
+            spec.bindings[:] = [b for b in spec.bindings
+                                if (b.instance, b.parameter) != (inst.name, "kind")]
     return spec
 
 

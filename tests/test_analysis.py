@@ -19,7 +19,7 @@ from flexlink.fmus.observer.kalman import KalmanCore
 from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.parameter_sets import VALIDATED_SETS, bind_set, validated_set
-from flexlink.orchestrator.schedules import GaussSeidel, Jacobi, StepThenPass
+from flexlink.orchestrator.schedules import Jacobi, StepThenPass
 from flexlink.orchestrator.system import drop_time_stamps, preset
 
 from flexlink.analysis import (
@@ -181,7 +181,7 @@ def test_every_bound_set_is_stable_for_both_plants(parameter_set):
     """Radius < 1 in both phases of the law, one- and two-mode plant, both state sources."""
     for modes, states in LOOPS:
         design = LoopDesign.from_parameters(parameter_set.step, modes, states,
-                                            parameter_set.parameters)
+                                            parameter_set.loop_parameters())
         for phase in PHASES:
             result = analyse(design, parameter_set.master, phase)
             assert result.spectral_radius < 1.0, (modes, states, phase, result)
@@ -198,19 +198,26 @@ def test_the_unbound_jacobi_loop_at_1ms_on_two_modes_is_unstable(states):
     assert analyse(LoopDesign(STEP, 1, "true"), "jacobi").stable
 
 
-def test_the_jacobi_set_belongs_to_the_jacobi_master(fmu_cache):
-    """The Jacobi set's observer poles without its prediction (what a Gauss-Seidel master
-    runs with the FMUs' other defaults) destabilise the two-mode observer loop: predicted
-    by the analysis, and the nonlinear Gauss-Seidel loop diverges within 0.1 s (the
-    observer leaves its bound)."""
+def test_the_kalman_kind_is_what_holds_the_loop_set_on_a_jacobi_master():
+    """The loop set's one choice: with the predictions a Jacobi master's lag calls for
+    (the stamps' form), the Luenberger kind (its default poles, the one-mode model)
+    lets the second elastic mode grow on the two-mode observer loop; the Kalman kind,
+    whose model has that mode, keeps it decaying. On Gauss-Seidel both are stable."""
     jacobi = validated_set("jacobi", STEP)
-    poles = {k: v for k, v in jacobi.parameters["observer"].items()
-             if k != "prediction_estimator"}
-    design = LoopDesign.from_parameters(STEP, 2, "observer", {"observer": poles})
-    assert not analyse(design, "gauss-seidel").stable
-    result = _run("csmc", "observer", 2, GaussSeidel(), 0.3, fmu_cache=fmu_cache, **poles)
-    assert result.error is not None and "diverged" in str(result.error), result.status
-    assert result.time[-1] < 0.2
+    assert jacobi.parameters["observer"]["kind"] == "kalman"
+    switches = jacobi.loop_parameters()
+    luenberger = {**switches, "observer": {**switches["observer"], "kind": "luenberger"}}
+    kalman_loop = LoopDesign.from_parameters(STEP, 2, "observer", switches)
+    luenberger_loop = LoopDesign.from_parameters(STEP, 2, "observer", luenberger)
+    assert kalman_loop.observer_kind == "kalman"
+    grows = analyse(luenberger_loop, "jacobi")
+    assert not grows.stable and grows.second_elastic_mode.damping < 0.0
+    for phase in PHASES:
+        assert analyse(kalman_loop, "jacobi", phase).stable
+    for kind in ({}, {"kind": "luenberger"}):
+        on_time = LoopDesign.from_parameters(STEP, 2, "observer", {"observer": {
+            "kind": "kalman", **kind}})
+        assert analyse(on_time, "gauss-seidel").stable
 
 
 # ------------------------------------------------ predictions against simulation

@@ -141,11 +141,12 @@ def test_a_plant_outside_the_envelope_is_warned_about():
 
 
 def test_the_robust_design_is_the_default_at_1_ms_on_either_master():
-    """On the Jacobi master the robust design brings its Jacobi gains and observer (they
-    win over the parameter set's, which is the paper design's), the set adds its
-    predictions; at other steps the paper design is the default and the robust design
-    the user's choice, warned about."""
-    from flexlink.orchestrator.parameter_sets import validated_set
+    """On the Jacobi master the robust design brings its Jacobi gains and observer (its
+    Luenberger poles win over the parameter set's Kalman kind, which is the paper
+    design's); the stamps make the set's predictions, which a loop without them gets
+    bound; at other steps the paper design is the default and the robust design the
+    user's choice, warned about."""
+    from flexlink.orchestrator.system import drop_time_stamps
 
     spec, _ = build_system(ScenarioOptions(master="jacobi", controller="csmc"))
     assert spec.design == "robust"
@@ -155,14 +156,17 @@ def test_the_robust_design_is_the_default_at_1_ms_on_either_master():
     assert {k: controller[k] for k in jacobi["csmc"]} == jacobi["csmc"]
     assert jacobi["csmc"]["lambda"] != DESIGNS["robust"].parameters["csmc"]["lambda"]
     assert {k: observer[k] for k in jacobi["observer"]} == jacobi["observer"]
-    assert observer["rigid_pole_1"] != validated_set("jacobi", 1e-3).parameters[
-        "observer"]["rigid_pole_1"]
-    assert {b.parameter: b.value for b in spec.bindings if b.option == "--master jacobi"} \
-        == {"predict_steps": 1, "prediction_estimator": True}  # the set's rest
+    assert "kind" not in observer  # the Luenberger kind of the design's poles
+    assert [b for b in spec.bindings if b.option == "--master jacobi"] == []
+    unstamped, _ = build_system(ScenarioOptions(
+        master="jacobi", controller="csmc", system=drop_time_stamps(preset()).to_dict()))
+    assert {b.parameter: b.value for b in unstamped.bindings
+            if b.option == "--master jacobi"} == {"predict_steps": 1,
+                                                  "prediction_estimator": True}
     assert DESIGNS["robust"].parameters_for("gauss-seidel") == DESIGNS["robust"].parameters
     paper, _ = build_system(ScenarioOptions(master="jacobi", design="paper"))
     assert "coupling_scale" not in paper.instances["controller"].parameters
-    assert paper.instances["observer"].parameters["startup_time"] == 0.0  # the set's
+    assert paper.instances["observer"].parameters["kind"] == "kalman"  # the set's
     spec, _ = build_system(ScenarioOptions(step=2e-3))
     assert spec.design == "paper"  # the robust margin is made for the 1 ms step
     warnings = []

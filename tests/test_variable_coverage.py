@@ -94,7 +94,7 @@ def _declarations(config, tmp_path) -> dict[str, list]:
 def test_every_output_and_parameter_is_covered(descriptions, request, tmp_path):
     table = _table(descriptions)
     assert set(table) == {"FlexlinkPlant", "FlexlinkCsmc", "FlexlinkFsmc", "FlexlinkObserver",
-                          "FlexlinkEncoder"}
+                          "FlexlinkKalmanObserver", "FlexlinkEncoder"}
     problems = uncovered(table, _declarations(request.config, tmp_path))
     assert not problems, "variables without a test:\n  " + "\n  ".join(problems)
 

@@ -211,6 +211,7 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
     from flexlink.fmus.build import FMU_SPECS, cached_fmu
     from flexlink.orchestrator.job import roles_of
     from flexlink.orchestrator.parameter_sets import bind_set
+    from flexlink.orchestrator.system import use_kalman_observer_fmu
 
     directory = Path(directory)
     problems: list[str] = []
@@ -230,6 +231,7 @@ def write_export(directory: Path, scenario, fmu_paths: Mapping[str, Path] | None
 
     spec = copy.deepcopy(scenario)
     bind_set(spec, roles_of(spec), parameter_set)
+    use_kalman_observer_fmu(spec)  # no String to set: every SSP host sets numbers
     def built(key: str) -> Path:
         return cached_fmu(key) if fmi == 2 else cached_fmu(key, fmi=fmi)
 

@@ -60,7 +60,8 @@ __all__ = [
 REFERENCE_REL_TOL = 1e-6
 
 #: The closed loop whose recorded signals drive each controller and the observer.
-_LOOP_OF = {"csmc": "csmc", "fsmc": "fsmc", "observer": "fsmc", "encoder": "fsmc"}
+_LOOP_OF = {"csmc": "csmc", "fsmc": "fsmc", "observer": "fsmc", "kalman_observer": "fsmc",
+            "encoder": "fsmc"}
 #: Where each input of a controller or observer comes from in that loop.
 _INPUT_SOURCES = {
     "csmc": {"theta": "plant.theta", "q1": "plant.q1", "theta_dot": "plant.theta_dot",
@@ -68,13 +69,16 @@ _INPUT_SOURCES = {
     "fsmc": {"theta": "plant.theta", "q1": "plant.q1", "theta_dot": "plant.theta_dot",
              "q1_dot": "plant.q1_dot"},
     "observer": {"theta": "plant.theta", "tau": "controller.tau"},
+    "kalman_observer": {"theta": "plant.theta", "tau": "controller.tau"},
     "encoder": {"theta": "plant.theta"},
 }
 #: The time-stamp inputs a reference run leaves without a stamp (-1): in the cross-check
 #: convention the inputs of t_k are held over the step whose outputs are recorded at
 #: t_k+1, and the FMU takes them as of its own time, as a host that has no stamps does.
 _UNSTAMPED = {"csmc": ("state_time", "torque_lead"), "fsmc": ("state_time", "torque_lead"),
-              "observer": ("theta_time", "tau_time", "torque_lead"), "encoder": ("theta_time",)}
+              "observer": ("theta_time", "tau_time", "torque_lead"),
+              "kalman_observer": ("theta_time", "tau_time", "torque_lead"),
+              "encoder": ("theta_time",)}
 #: Their values: no stamp (-1), no lead (0).
 _UNSTAMPED_VALUE = {"torque_lead": 0.0}
 

@@ -60,6 +60,7 @@ estimate of the hub-free elastic modes).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -68,12 +69,33 @@ from ...nominal import zoh
 from ...physics import LinkModel, LinkParameters
 from ..matrix_exponential import expm
 
-__all__ = ["KalmanCore", "measurement_variance", "process_noise_covariances",
-           "riccati_doubling", "steady_state_gain"]
+__all__ = ["KalmanCore", "model_modes_for", "nyquist_step", "measurement_variance",
+           "process_noise_covariances", "riccati_doubling", "steady_state_gain"]
 
 #: Iterations of the doubling algorithm: each squares the convergence factor, so 60
 #: reach any radius below 1 - 1e-16 (they stop as soon as the solution settles).
 _MAX_DOUBLINGS = 60
+
+
+@functools.lru_cache(maxsize=2)
+def nyquist_step(model_modes: int) -> float:
+    """``pi / omega``: the step at which the model's fastest hub-free mode aliases to 0 [s]
+    (1.886 ms with two modes, 7.9 ms with one)."""
+    return math.pi / float(LinkModel(LinkParameters(n_modes=model_modes))
+                           .free_hub_frequencies().max())
+
+
+def model_modes_for(step: float, model_modes: int = 0) -> int:
+    """The elastic modes of the Kalman kind's model at the communication ``step`` [s].
+
+    ``model_modes`` if given (1 or 2); 0: the most modes the step resolves, that is
+    two below :func:`nyquist_step` of the two-mode model, else one. The model is
+    designed for the step it runs at: at 2 ms the second mode (1665 rad/s hub-free)
+    aliases, and a model that has it would estimate it from samples that cannot show it.
+    """
+    if model_modes:
+        return model_modes
+    return 2 if step < nyquist_step(2) else 1
 
 
 def measurement_variance(floor: float, resolution: float, noise_std: float) -> float:

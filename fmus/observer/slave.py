@@ -64,12 +64,10 @@ coordinate is a 2 m tip deflection). The outputs keep their last finite values.
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Mapping
 from typing import Any
 
-from ...physics import LinkModel, LinkParameters
 from ..skeleton import (
     FmuError,
     ParameterProblem,
@@ -78,13 +76,14 @@ from ..skeleton import (
     strictly_above,
     strictly_below,
 )
-from .kalman import KalmanCore, measurement_variance
+from .kalman import KalmanCore, measurement_variance, model_modes_for, nyquist_step
 from .luenberger import DEFAULT_POLES, STARTUP_POLES, STARTUP_TIME, LuenbergerCore
 from .sliding import KBARS, SlidingModeCore, SwitchingBounds
 from .stamped import MeasurementTimeline
 
-__all__ = ["FlexlinkObserver", "VARIABLES", "DIVERGENCE_BOUND", "ESTIMATE_NAMES", "KINDS",
-           "check_parameters"]
+__all__ = ["FlexlinkObserver", "FlexlinkKalmanObserver", "VARIABLES", "KALMAN_VARIABLES",
+           "DIVERGENCE_BOUND", "ESTIMATE_NAMES", "KINDS", "check_parameters",
+           "check_kalman_parameters"]
 
 _FEEDTHROUGH = ("theta", "theta_time")
 
@@ -168,9 +167,10 @@ VARIABLES = (
              "Luenberger start-up stage: first rigid pole (< 0)", "1/s", max=0.0),
     Variable("startup_rigid_pole_2", "parameter", STARTUP_POLES[3].real,
              "Luenberger start-up stage: second rigid pole (< 0)", "1/s", max=0.0),
-    Variable("model_modes", "parameter", 2,
-             "Kalman: elastic modes of the test-bed model (the link, linearised at rest)",
-             type="Integer", min=1, max=2),
+    Variable("model_modes", "parameter", 0,
+             "Kalman: elastic modes of the test-bed model (the link, linearised at rest); 0: "
+             "as many as communication_step resolves (2 below 1.886 ms, else 1)",
+             type="Integer", min=0, max=2),
     Variable("measurement_resolution", "parameter", 0.0,
              "Kalman: the sensor's count angle q, 2 pi / counts (0: none); variance q^2/12",
              "rad", min=0.0, max=math.pi),
@@ -240,13 +240,6 @@ VARIABLES = (
 )
 
 
-@functools.lru_cache(maxsize=2)
-def _nyquist_step(model_modes: int) -> float:
-    """``pi / omega``: the step at which the model's fastest hub-free mode aliases to 0."""
-    return math.pi / float(LinkModel(LinkParameters(n_modes=model_modes))
-                           .free_hub_frequencies().max())
-
-
 def _choices(choices) -> str:
     return "allowed are " + ", ".join(repr(c) for c in choices[:-1]) + f" and {choices[-1]!r}"
 
@@ -261,11 +254,11 @@ def check_parameters(values: Mapping[str, Any]) -> list[ParameterProblem]:
     problems += strictly_above(values, ("communication_step", "e3_bound", "internal_step"), 0.0)
     problems += strictly_above(values, _POSITIVE, 0.0)
     step, modes = values.get("communication_step"), values.get("model_modes")
-    if (values.get("kind") == "kalman" and modes in (1, 2) and isinstance(step, float)
-            and step >= _nyquist_step(modes)):
+    if (values.get("kind") == "kalman" and modes in (0, 1, 2) and isinstance(step, float)
+            and step > 0.0 and step >= nyquist_step(modes := model_modes_for(step, modes))):
         problems.append(ParameterProblem(
             "communication_step", step,
-            f"must be < {_nyquist_step(modes):.4g} s for the kalman kind with model_modes = "
+            f"must be < {nyquist_step(modes):.4g} s for the kalman kind with model_modes = "
             f"{modes} (the model's fastest elastic mode aliases at that step)"))
     return problems
 
@@ -310,7 +303,7 @@ class FlexlinkObserver(TableSlave):
                 self.core.start(float(self.communication_step), self._in_startup(self.time))
             elif self.kind == "kalman":
                 self.core = KalmanCore(
-                    int(self.model_modes),
+                    model_modes_for(float(self.communication_step), int(self.model_modes)),
                     measurement_variance(float(self.measurement_noise_floor),
                                          float(self.measurement_resolution),
                                          float(self.measurement_noise_std)),
@@ -402,3 +395,42 @@ class FlexlinkObserver(TableSlave):
             if not abs(value) <= bound:
                 raise FmuError(f"estimate {name} = {value:.6g} at t = {t:.9g} s left the "
                                f"divergence bound {bound:g}: the observer diverged")
+
+
+#: The parameters of the other kinds (and the choice of kind): not in the Kalman FMU.
+_NOT_KALMAN = frozenset({"kind", "flex_pole_re", "flex_pole_im", "rigid_pole_1",
+                         "rigid_pole_2", "startup_flex_pole_re", "startup_flex_pole_im",
+                         "startup_rigid_pole_1", "startup_rigid_pole_2", "kbar", "smo_pole_1",
+                         "smo_pole_2", "smo_pole_3", "smo_pole_4", "eq39_terms", "eq39_gain_2",
+                         "eq39_gain_3", "eq39_gain_4", "eta_ob", "e3_bound", "e4_guess",
+                         "df3_bound", "df4_bound", "internal_step"})
+
+#: The Kalman observer FMU's variables: the observer's, less the other kinds' parameters.
+KALMAN_VARIABLES = tuple(v for v in VARIABLES if v.name not in _NOT_KALMAN)
+
+
+def check_kalman_parameters(values: Mapping[str, Any]) -> list[ParameterProblem]:
+    """The Kalman observer's validator: the observer's, for its one kind."""
+    return check_parameters({**values, "kind": "kalman", "kbar": KBARS[0]})
+
+
+class FlexlinkKalmanObserver(FlexlinkObserver):
+    """The observer of the Kalman kind only: all its parameters are numbers.
+
+    The same slave as :class:`FlexlinkObserver` with ``kind = "kalman"``, bit for
+    bit, without the String ``kind`` to set: the observer of a loop for masters
+    that set no String parameter (fmpy's ``simulate_ssp``; CoFmuPy sets every
+    parameter as a Real). ``flexlink export`` puts it in the SSP for an observer of
+    the Kalman kind.
+    """
+
+    VARIABLES = KALMAN_VARIABLES
+    description = (
+        "State observer of the single flexible link from the hub angle: steady-state Kalman "
+        "current estimator on the test-bed model (the link, linearised at rest), with a "
+        "start-up stage and time-stamped measurements (flexlink; after Chalhoub et al., "
+        "J. Sound Vib. 291 (2006) 437-461, section 4)"
+    )
+    check_parameters = staticmethod(check_kalman_parameters)
+    #: Not a variable: the one kind of this FMU.
+    kind = "kalman"

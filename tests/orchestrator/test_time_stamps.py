@@ -9,7 +9,7 @@ import pytest
 from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.metrics import summarise
-from flexlink.orchestrator.parameter_sets import validated_set
+from flexlink.orchestrator.parameter_sets import LOOP_SET, bind_set, validated_set
 from flexlink.orchestrator.schedules import SCHEDULES, Jacobi, schedule_named
 from flexlink.orchestrator.system import drop_time_stamps, preset
 
@@ -30,20 +30,20 @@ def test_each_stamp_is_the_time_its_outputs_are_for(schedule, all_fmus):
 @pytest.mark.parametrize("states", ["observer", "true"])
 def test_stamps_on_jacobi_are_the_jacobi_sets_predictions(states, all_fmus):
     """On a Jacobi master the stamps show the FMUs the lag, and they compensate it as the
-    Jacobi set's switches do (observer: the prediction form; controller: the law one step
-    ahead): the stamped loop with only the set's poles is the unstamped loop with the whole
-    set, to rounding."""
-    jacobi = validated_set("jacobi", STEP).parameters
-    poles = {k: v for k, v in jacobi["observer"].items() if k != "prediction_estimator"}
+    Jacobi set's switches do on a loop without them (observer: the prediction form;
+    controller: the law one step ahead): bound as a run binds the set, the stamped loop
+    is the unstamped loop, to rounding."""
+    jacobi = validated_set("jacobi", STEP)
+    assert jacobi.unstamped  # the switches a loop without the stamps gets
 
-    def run(spec, observer, controller):
-        spec.instances["observer"].parameters.update(observer)
-        spec.instances["controller"].parameters.update(controller)
-        return CoSimulation(spec, all_fmus, schedule=Jacobi()).run()
+    def run(spec):
+        bind_set(spec, roles_of(spec), jacobi)
+        return spec, CoSimulation(spec, all_fmus, schedule=Jacobi()).run()
 
-    stamped = run(preset("csmc", states, 2, stop=1.0), poles, {})
-    switched = run(drop_time_stamps(preset("csmc", states, 2, stop=1.0)),
-                   jacobi["observer"], jacobi["controller"])
+    stamped_spec, stamped = run(preset("csmc", states, 2, stop=1.0))
+    switched_spec, switched = run(drop_time_stamps(preset("csmc", states, 2, stop=1.0)))
+    assert "predict_steps" not in stamped_spec.instances["controller"].parameters
+    assert switched_spec.instances["controller"].parameters["predict_steps"] == 1
     assert stamped.complete and switched.complete
     for name in ("plant.theta", "plant.q1", "plant.q2", "controller.tau"):
         np.testing.assert_allclose(stamped.column(name), switched.column(name),
@@ -58,8 +58,8 @@ def test_stamps_on_jacobi_are_the_jacobi_sets_predictions(states, all_fmus):
     assert np.abs(stamped.column("controller.tau")).max() > 10.0
 
 
-#: The one set for every master: the Kalman kind of observer (on the test-bed model).
-ONE_SET = {"kind": "kalman"}
+#: The one set for every master: the loop set's observer (the Kalman kind).
+ONE_SET = LOOP_SET["observer"]
 
 
 def _default_loop(schedule: str, fmus) -> tuple[dict, object]:

@@ -9,6 +9,7 @@ import pytest
 from flexlink.fmus.observer.kalman import (
     KalmanCore,
     measurement_variance,
+    model_modes_for,
     process_noise_covariances,
     riccati_doubling,
     steady_state_gain,
@@ -214,7 +215,7 @@ def test_the_cores_defaults_are_the_fmus_declared_ones():
     start = {v.name: v.start for v in VARIABLES}
     core = KalmanCore()
     assert core.index == (0, 1, 3, 4)  # model_modes = 2
-    assert start["model_modes"] == 2
+    assert model_modes_for(start["communication_step"], start["model_modes"]) == 2
     assert math.isclose(core.r, measurement_variance(start["measurement_noise_floor"], 0, 0),
                         rel_tol=1e-15)
     assert core.noise == (start["process_noise_hub"], start["process_noise_modal"])

@@ -257,8 +257,9 @@ def test_kalman_fmu_matches_its_core_through_the_start_up_stage(observer_fmu, pr
 @pytest.mark.parametrize(("params", "fragment"), [
     ({"measurement_noise_floor": 0.0}, "measurement_noise_floor = 0.0: must be > 0"),
     ({"process_noise_modal": 0.0}, "process_noise_modal = 0.0: must be > 0"),
-    ({"communication_step": 2e-3}, "communication_step = 0.002: must be < 0.001886 s for the "
-                                   "kalman kind with model_modes = 2"),
+    ({"communication_step": 2e-3, "model_modes": 2},
+     "communication_step = 0.002: must be < 0.001886 s for the kalman kind with model_modes = 2"),
+    ({"communication_step": 7.9e-3, "model_modes": 0}, "communication_step = 0.0079"),
     ({"startup_std_q": -1.0}, "startup_std_q = -1.0"),
 ])
 def test_bad_kalman_parameters_are_errors_naming_them(observer_fmu, params, fragment):
@@ -276,6 +277,28 @@ def test_one_mode_kalman_may_use_a_longer_step(observer_fmu):
     obs.slave.doStep(0.0, 5e-3)
     assert all(np.isfinite(obs.get(*ESTIMATES)))
     obs.free()
+
+
+@pytest.mark.covers("FlexlinkObserver.model_modes=0")
+@pytest.mark.parametrize(("step", "modes"), [(1e-3, 2), (1.8e-3, 2), (2e-3, 1), (5e-3, 1)])
+def test_by_default_the_kalman_model_has_the_modes_its_step_resolves(observer_fmu, step,
+                                                                    modes):
+    """``model_modes = 0`` (the default): two modes below the two-mode model's Nyquist step
+    (pi / 1665.9 rad/s = 1.886 ms), one above; the FMU runs as with that many given."""
+    from flexlink.fmus.observer.kalman import nyquist_step
+
+    assert nyquist_step(2) == pytest.approx(1.886e-3, rel=1e-3)
+    runs = []
+    for given in (0, modes):
+        obs = _kalman(observer_fmu, model_modes=given, communication_step=step)
+        try:
+            for k in range(5):
+                obs.set(theta=0.01 * k, tau=1.0)
+                obs.slave.doStep(k * step, step)
+            runs.append(obs.get(*ESTIMATES))
+        finally:
+            obs.free()
+    assert runs[0] == runs[1] and all(np.isfinite(runs[0]))
 
 
 def test_the_kalman_kind_keeps_the_divergence_guard(observer_fmu):
