@@ -434,8 +434,9 @@ def test_a_step_beyond_the_observer_design_is_exit_2_naming_the_step(fmu_cache, 
 
 # ------------------------------------------------------------- say what ran
 def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache, tmp_path):
-    """--master jacobi binds its validated set (7 parameters, the table's values, under the
-    paper design, which sets none of them) and the step binds the observer's
+    """--master jacobi binds its validated set (the observer's Kalman kind under the paper
+    design, which sets no observer kind; the set's prediction switches are for a loop
+    without the time stamps, which the preset wires) and the step binds the observer's
     communication_step: the printed summary opens with the header and one line per
     binding; --json and summary.json hold the same."""
     from flexlink.orchestrator.parameter_sets import validated_set
@@ -446,25 +447,22 @@ def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0] == ("ran: controller fsmc, states observer, plant modes 2, sensor ideal, "
-                        "observer luenberger, design paper, master jacobi, step 0.001 s")
+                        "observer kalman, design paper, master jacobi, step 0.001 s")
     jacobi = validated_set("jacobi", 1e-3).parameters
     expected = {f"{role}.{k}": v for role, values in jacobi.items() for k, v in values.items()}
-    assert len(expected) == 7
+    assert expected == {"observer.kind": "kalman"}
     bound = [line for line in lines[1:] if line.endswith("(from --master jacobi)")]
-    assert len(bound) == 7
-    for line in bound:
-        name, _, rest = line.strip().partition(" = ")
-        value = rest.rsplit("(from", 1)[0].strip()
-        assert value == ("true" if expected[name] is True else repr(expected[name]))
+    assert [" ".join(line.split()) for line in bound] == [
+        'observer.kind = "kalman" (from --master jacobi)']
     assert ("observer.communication_step = 0.001 (from the default step 0.001 s)"
             in [" ".join(line.split()) for line in lines])
-    assert lines[9].startswith("2 % settling time")  # header + 8 bindings, then the metrics
+    assert lines[3].startswith("2 % settling time")  # header + 2 bindings, then the metrics
 
     summary = _summary(out)
     assert {k: summary[k] for k in ("controller", "states", "plant_modes", "sensor",
                                     "observer_kind", "master", "step")} == {
         "controller": "fsmc", "states": "observer", "plant_modes": 2, "sensor": "ideal",
-        "observer_kind": "luenberger", "master": "jacobi", "step": 0.001}
+        "observer_kind": "kalman", "master": "jacobi", "step": 0.001}
     assert {b["parameter"]: b["value"] for b in summary["implicit_parameters"]
             if b["bound_by"] == "--master jacobi"} == expected
     proc = _cosim(fmu_cache, out, "--master", "jacobi", "--design", "paper", "--stop", "0.05",
@@ -472,7 +470,7 @@ def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache
     assert proc.returncode == 0, proc.stderr
     printed = json.loads(proc.stdout)
     assert printed["implicit_parameters"] == summary["implicit_parameters"]
-    assert printed["observer_kind"] == "luenberger"
+    assert printed["observer_kind"] == "kalman"
 
 
 def test_an_encoder_switches_the_observer_to_kalman_and_says_so(fmu_cache, tmp_path):

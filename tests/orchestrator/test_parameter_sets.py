@@ -1,17 +1,22 @@
 """The Jacobi parameter sets, validated on three Jacobi masters against flexlink's own loop.
 
 For every step with a validated Jacobi set, all eight loops (CSMC/FSMC x observer/true
-states x one/two modes, 5 s), with the set bound by role (:func:`bind_set`), run on
+states x one/two modes, 5 s), with the set bound by role (:func:`bind_set`) as
+``flexlink export`` binds it (the observer of its Kalman kind as the Kalman observer
+FMU, whose parameters are all numbers), run on
 
 - flexlink's master with the Jacobi schedule (libcosim's initial value iterations),
 - OSP libcosim through libcosimpy, from an SSP written with the set's bindings,
 - fmpy's ``simulate_ssp`` from the same SSP (connectors start at 0.0),
 
-and each run must: complete; settle (2 % band) within 2 % of flexlink's Gauss-Seidel
-run of the same loop at the same step with the FMUs' defaults (at 1 ms: the paper's
-loop; on the observer's estimates: with the observer's defaults before issue 15, which
-the sets were chosen against); have max |tip deflection| and max |torque| within 15 % of
-it; end within 1e-3 rad of theta_d.
+and each run must, against flexlink's Gauss-Seidel run of the same loop with the same
+set at the same step: complete; settle (2 % band) within 2 %; have max |tip deflection|
+and max |torque| within 10 %; end within 1e-3 rad of its final hub angle; and keep the
+rms torque at rest (t > 3.5 s) within 2.5x. That last band is wider than the 2x the
+set is meant for: on the two-mode plant and on the observer's estimates the tail of the
+final approach decays a little slower on a Jacobi master (flexlink.analysis: the slow
+mode's decay 6.2/s against 7.2/s on Gauss-Seidel, two modes, true states), and at
+1 ms the rest torque is 2.0-2.2x (``studies/master_lag.py``).
 flexlink's Jacobi run equals libcosim's to 1e-9 of each signal's peak.
 
 The figures each set was chosen with are in its ``evidence``
@@ -24,13 +29,18 @@ import math
 
 import numpy as np
 import pytest
-from flexlink.fmus.observer.luenberger import LEGACY_POLES
 from flexlink.orchestrator.job import roles_of
 from flexlink.orchestrator.master import CoSimulation
 from flexlink.orchestrator.metrics import summarise
 from flexlink.orchestrator.parameter_sets import bind_set, validated_set, validated_steps
-from flexlink.orchestrator.schedules import Jacobi
-from flexlink.orchestrator.system import CONTROLLERS, STATE_SOURCES, preset
+from flexlink.orchestrator.schedules import GaussSeidel, Jacobi
+from flexlink.orchestrator.system import (
+    CONTROLLERS,
+    STATE_SOURCES,
+    drop_time_stamps,
+    preset,
+    use_kalman_observer_fmu,
+)
 
 THETA_D = math.pi / 2
 STOP = 5.0
@@ -39,51 +49,39 @@ LOOPS = [(c, s, m) for c in CONTROLLERS for s in STATE_SOURCES for m in (1, 2)]
 HOSTS = ("flexlink", "libcosim", "fmpy")
 JACOBI_STEPS = validated_steps("jacobi")
 
-#: The observer of the Gauss-Seidel reference runs on the observer's estimates: the
-#: defaults before issue 15 (no start-up stage), which the Jacobi sets were chosen against.
-LEGACY_OBSERVER = {"startup_time": 0.0, "flex_pole_re": LEGACY_POLES[0].real,
-                   "flex_pole_im": LEGACY_POLES[0].imag, "rigid_pole_1": LEGACY_POLES[2].real,
-                   "rigid_pole_2": LEGACY_POLES[3].real}
-
-#: Asserted bands against the Gauss-Seidel run (issue 9).
+#: Asserted bands against the Gauss-Seidel run of the same loop and set.
 SETTLING_BAND = 0.02
-PEAK_BAND = 0.15
+PEAK_BAND = 0.10
 FINAL_BAND = 1e-3  # rad
+REST_FACTOR = 2.5
+
+
+def _spec(loop, step):
+    spec = preset(*loop, step=step, stop=STOP)
+    bind_set(spec, roles_of(spec), validated_set("jacobi", step))
+    return use_kalman_observer_fmu(spec)
 
 
 class _Runs:
     """Every run once, on first use (the tests below share them)."""
 
-    def __init__(self, fmus, tmp_path_factory, paper_loop_runs) -> None:
+    def __init__(self, fmus, tmp_path_factory) -> None:
         self.fmus = fmus
         self.tmp = tmp_path_factory
-        self.paper_loop_runs = paper_loop_runs
         self.cache: dict = {}
 
     def gauss_seidel(self, loop, step):
         key = ("gauss-seidel", loop, step)
         if key not in self.cache:
-            spec = preset(*loop, step=step, stop=STOP)
-            parameter_set = validated_set("gauss-seidel", step)
-            if loop[1] == "observer":
-                # the observer the Jacobi sets were validated against (issue 9), before
-                # issue 15's start-up stage and poles (see the set's evidence)
-                spec.instances["observer"].parameters.update(LEGACY_OBSERVER)
-                bind_set(spec, roles_of(spec), parameter_set)
-                result = CoSimulation(spec, self.fmus).run()
-            elif step == PAPERS_STEP and not parameter_set.parameters:
-                result = self.paper_loop_runs(*loop)  # the FMUs' defaults: shared
-            else:
-                bind_set(spec, roles_of(spec), parameter_set)
-                result = CoSimulation(spec, self.fmus).run()
+            spec = _spec(loop, step)
+            result = CoSimulation(spec, self.fmus, schedule=GaussSeidel()).run()
             self.cache[key] = (result, summarise(result, roles_of(spec), THETA_D))
         return self.cache[key]
 
     def jacobi(self, loop, step, host):
         key = (host, loop, step)
         if key not in self.cache:
-            spec = preset(*loop, step=step, stop=STOP)
-            bind_set(spec, roles_of(spec), validated_set("jacobi", step))
+            spec = _spec(loop, step)
             if host == "flexlink":
                 result = CoSimulation(spec, self.fmus, schedule=Jacobi()).run()
             else:
@@ -101,15 +99,15 @@ class _Runs:
 
 
 @pytest.fixture(scope="module")
-def runs(all_fmus, tmp_path_factory, paper_loop_runs):
-    return _Runs(all_fmus, tmp_path_factory, paper_loop_runs)
+def runs(all_fmus, tmp_path_factory):
+    return _Runs(all_fmus, tmp_path_factory)
 
 
 @pytest.mark.parametrize(("given", "master", "kind"), [
     ({}, "gauss-seidel", "kalman"),               # behind an encoder: the quiet kind
     ({"kind": "luenberger"}, "gauss-seidel", "luenberger"),  # the user's choice wins
-    ({}, "jacobi", None),                         # the set's validated observer (its default)
-    # poles of its own (the robust design's): the set's Luenberger observer is not in use
+    ({}, "jacobi", "kalman"),                     # the set's kind too
+    # poles of its own (the robust design's): behind an encoder the quiet kind all the same
     ({"flex_pole_re": -196.5, "flex_pole_im": 679.0, "rigid_pole_1": -63.7,
       "rigid_pole_2": -63.8}, "jacobi", "kalman"),
 ])
@@ -130,8 +128,8 @@ def test_the_observer_behind_an_encoder_is_the_kalman_kind_unless_chosen(given, 
 def test_bind_set_records_every_value_it_sets_and_what_set_it():
     """The bindings list exactly the parameters bind_set added (the spec's before/after
     difference), each with the cause the caller named; a value the user gave is neither
-    overwritten nor listed."""
-    spec = preset("fsmc", "observer", 2, PAPERS_STEP, STOP, "encoder")
+    overwritten nor listed. (A loop without the time stamps: the set's switches too.)"""
+    spec = drop_time_stamps(preset("fsmc", "observer", 2, PAPERS_STEP, STOP, "encoder"))
     spec.instances["observer"].parameters["rigid_pole_1"] = -321.0  # the user's choice
     before = {n: dict(i.parameters) for n, i in spec.instances.items()}
     causes = {"step": "--step 0.001", "sensor": "--sensor encoder", "set": "--master jacobi"}
@@ -140,15 +138,16 @@ def test_bind_set_records_every_value_it_sets_and_what_set_it():
              if k not in before[n]}
     assert {(b.instance, b.parameter): b.value for b in made} == added
     assert spec.bindings == made
-    jacobi = validated_set("jacobi", PAPERS_STEP).parameters
+    jacobi = validated_set("jacobi", PAPERS_STEP).loop_parameters()
     by_set = {(b.instance, b.parameter) for b in made if b.option == "--master jacobi"}
+    # the kind: the sensor's (bound first, for the encoder), and the set's too
     assert by_set == {(role, k) for role, values in jacobi.items() for k in values} - {
-        ("observer", "rigid_pole_1")}
+        ("observer", "kind")}
     assert spec.instances["observer"].parameters["rigid_pole_1"] == -321.0
     step = [b for b in made if b.option == "--step 0.001"]
     assert [(b.parameter, b.value) for b in step] == [("communication_step", PAPERS_STEP)]
-    # the set binds the observer: no sensor kind (its measurement model follows the kind)
-    assert not [b for b in made if b.option == "--sensor encoder"]
+    assert [b.parameter for b in made if b.option == "--sensor encoder"] == [
+        "kind", "measurement_resolution", "measurement_noise_std"]
 
 
 def test_without_a_sensor_the_observer_kind_is_the_fmus_default():
@@ -159,9 +158,21 @@ def test_without_a_sensor_the_observer_kind_is_the_fmus_default():
 
 def test_there_is_a_jacobi_set_at_the_papers_step():
     assert PAPERS_STEP in JACOBI_STEPS
-    parameters = validated_set("jacobi", PAPERS_STEP).parameters
-    assert parameters["controller"]["predict_steps"] == 1
-    assert parameters["observer"]["prediction_estimator"] is True
+    jacobi = validated_set("jacobi", PAPERS_STEP)
+    assert jacobi.parameters == {"observer": {"kind": "kalman"}}
+    assert jacobi.unstamped["controller"]["predict_steps"] == 1
+    assert jacobi.unstamped["observer"]["prediction_estimator"] is True
+
+
+def test_the_set_binds_only_numbers_as_exported():
+    """An exported loop sets no String (fmpy's simulate_ssp cannot, CoFmuPy sets every
+    parameter as a Real): with the stamps and the Kalman observer FMU, what the set and
+    the step bind is one Real (the preset's own choice is the plant's ``n_modes``)."""
+    spec = _spec(("fsmc", "observer", 2), PAPERS_STEP)
+    assert spec.instances["observer"].fmu == "kalman_observer"
+    assert {name: inst.parameters for name, inst in spec.instances.items()
+            if inst.parameters} == {"observer": {"communication_step": PAPERS_STEP},
+                                    "plant": {"n_modes": 2}}
 
 
 CASES = [(step, loop, host) for step in JACOBI_STEPS for loop in LOOPS for host in HOSTS]
@@ -170,7 +181,7 @@ CASES = [(step, loop, host) for step in JACOBI_STEPS for loop in LOOPS for host 
 @pytest.mark.parametrize(("step", "loop", "host"), CASES,
                          ids=[f"{s * 1e3:g}ms-{'-'.join(map(str, lp))}-{h}"
                               for s, lp, h in CASES])
-def test_jacobi_set_runs_the_papers_loop(runs, step, loop, host):
+def test_jacobi_set_runs_the_papers_loop_as_gauss_seidel_does(runs, step, loop, host):
     if host == "libcosim":
         pytest.importorskip("libcosimpy")
     result, summary = runs.jacobi(loop, step, host)
@@ -184,7 +195,11 @@ def test_jacobi_set_runs_the_papers_loop(runs, step, loop, host):
     for metric in ("max_abs_tip_deflection", "max_abs_torque"):
         ratio = summary[metric] / reference[metric]
         assert abs(ratio - 1.0) <= PEAK_BAND, (metric, summary[metric], reference[metric])
-    assert abs(result.column("plant.theta")[-1] - THETA_D) <= FINAL_BAND
+    final = runs.gauss_seidel(loop, step)[0].column("plant.theta")[-1]
+    assert abs(result.column("plant.theta")[-1] - final) <= FINAL_BAND
+    rest = summary["rms_torque_at_rest"] / reference["rms_torque_at_rest"]
+    assert 1.0 / REST_FACTOR <= rest <= REST_FACTOR, (summary["rms_torque_at_rest"],
+                                                      reference["rms_torque_at_rest"])
 
 
 LIBCOSIM_CASES = [(step, loop) for step in JACOBI_STEPS for loop in LOOPS]
