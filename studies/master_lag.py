@@ -155,8 +155,12 @@ def study(steps, stop: float, sensors=SENSORS, hosts=HOSTS,
                 for host in hosts:
                     if host != "gauss-seidel":
                         # a loop flexlink refuses, a foreign master may abort on
-                        ours = (measure(spec, run_spec(spec, host, fmus))
-                                if reference["complete"] else {"complete": False})
+                        ours = {"complete": False}
+                        if reference["complete"]:
+                            try:
+                                ours = measure(spec, run_spec(spec, host, fmus))
+                            except RuntimeError:  # a foreign master's failed step
+                                pass
                         table[step, sensor, loop, host] = (ours, failures(ours, reference))
     return table
 

@@ -18,7 +18,8 @@ from fmpy import simulate_fmu
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 MODELS = {"plant": "FlexlinkPlant", "csmc": "FlexlinkCsmc", "fsmc": "FlexlinkFsmc",
-          "observer": "FlexlinkObserver", "encoder": "FlexlinkEncoder"}
+          "observer": "FlexlinkObserver", "kalman_observer": "FlexlinkKalmanObserver",
+          "encoder": "FlexlinkEncoder"}
 
 
 def read_csv(path: Path) -> np.ndarray:
@@ -65,6 +66,8 @@ def test_golden_files_follow_the_cross_check_layout(key, descriptions_by_model):
     "FlexlinkCsmc": ("tau", "s", "phi"),
     "FlexlinkFsmc": ("tau", "s", "phi", "eta", "alpha", "w"),
     "FlexlinkObserver": ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat", "innovation"),
+    "FlexlinkKalmanObserver": ("theta_hat", "q1_hat", "theta_dot_hat", "q1_dot_hat",
+                               "innovation"),
     "FlexlinkEncoder": ("theta_measured",),
 }.items() for v in vs))
 @pytest.mark.parametrize("key", sorted(MODELS))

@@ -8,10 +8,64 @@ two optional host lines come from
 
 from __future__ import annotations
 
-from ..orchestrator.parameter_sets import validated_steps_text
+import json
+from pathlib import Path
+
+from ..orchestrator.parameter_sets import LOOP_SET, validated_steps_text
 from .host import HOST_ENVIRONMENT_TEMPLATE
 
-__all__ = ["readme_text", "readme_text_fmi3", "MASTER_TEXT", "NO_SSP_FMI3"]
+__all__ = ["readme_text", "readme_text_fmi3", "measured_lines", "MASTER_TEXT", "NO_SSP_FMI3",
+           "LOOP_FIGURES"]
+
+#: What ``studies/master_lag.py --write-figures`` measured of the loop set on each host
+#: (the 8 loops at 1 ms against flexlink's Gauss-Seidel run), which the README quotes.
+LOOP_FIGURES = Path(__file__).with_name("loop_figures.json")
+#: Each host of the figures, as the README names it.
+_HOSTS = {
+    "jacobi": "flexlink's Jacobi schedule (`flexlink cosim run --master jacobi`)",
+    "step-then-pass": "flexlink's step-then-pass schedule (CoFmuPy's Gauss-Seidel, "
+                      "`--master step-then-pass`)",
+    "libcosim": "OSP libcosim (libcosimpy), this package's SSP",
+    "fmpy-ssp": "fmpy's `simulate_ssp`, this package's SSP",
+}
+_SENSORS = {"ideal": "ideal sensor", "encoder": "12-bit encoder"}
+_CRITERIA = {"settling": "settling", "tip": "max tip", "torque": "max torque",
+             "angle": "final angle", "rest": "rest torque", "failed": "failed"}
+
+
+def _sensor_text(sensor: str, entry: dict) -> str:
+    """``ideal sensor: 8 of 8 within every band (settling ..., ...)``."""
+    head = f"{_SENSORS[sensor]}: {entry['within']} of {entry['loops']} within every band"
+    if entry["failed"] == entry["loops"]:
+        return head + " (every run failed)"
+    low, high = entry["rest_ratio"]
+    if not (entry["settling"] or entry["peaks"] or entry["final_angle"]) and low == high == 1:
+        return head + " (every figure the Gauss-Seidel run's)"
+    missed = ", ".join(f"{_CRITERIA[k]} {n}" for k, n in sorted(entry["missed"].items()))
+    return (f"{head} (settling within {100 * entry['settling']:.2g} %, peaks within "
+            f"{100 * entry['peaks']:.2g} %, final angle within {entry['final_angle']:.1g} rad, "
+            f"rest torque {low:.2g}-{high:.2g}x" + (f"; missed: {missed}" if missed else "")
+            + ")")
+
+
+def measured_lines(figures_path: Path = LOOP_FIGURES) -> list[str]:
+    """One line per master: what the loop set did there (:data:`LOOP_FIGURES`)."""
+    figures = json.loads(Path(figures_path).read_text())
+    step, stop = figures["step"], figures["stop"]
+    lines = [
+        f"Measured with this package's loop set at {step * 1e3:g} ms, {stop:g} s: the 8 loops "
+        "(CSMC/FSMC x estimated/true states x 1/2 plant modes), each against flexlink's "
+        "Gauss-Seidel run of the same loop (bands: settling within 2 %, max |tip| and max "
+        "|torque| within 10 %, final angle within 1e-3 rad, rms torque at rest within 2x; "
+        "`studies/master_lag.py` in flexlink's sources):",
+        "",
+    ]
+    for host, label in _HOSTS.items():
+        entries = figures["hosts"].get(host, {})
+        texts = [_sensor_text(sensor, entries[sensor]) for sensor in _SENSORS
+                 if sensor in entries]
+        lines.append(f"- **{label}**: " + "; ".join(texts) + ".")
+    return lines
 
 #: What each master schedule does, as the README says it.
 MASTER_TEXT = {
@@ -20,7 +74,10 @@ MASTER_TEXT = {
         "it got after the previous step, then all outputs are passed on. This is what "
         "OSP libcosim, fmpy's `simulate_ssp` and most other tools do by default; every "
         "stage with direct feedthrough (observer, controller) adds one step of delay to "
-        "the loop."
+        "the loop. The time stamps the SSP wires (`plant.sample_time`, "
+        "`observer.estimate_time`, `controller.tau_time`) show each FMU the lag it gets, "
+        "and it compensates it; its parameter set is made for every master, so the same "
+        "package also runs on Gauss-Seidel and step-then-pass masters (below)."
     ),
     "gauss-seidel": (
         "a **Gauss-Seidel** master: at each communication point the FMUs are visited in "
@@ -87,6 +144,13 @@ def _parameter_set_text(master: str, step: float, parameter_set) -> list[str]:
             f"evidence: {parameter_set.evidence}) and the observer's `communication_step`."]
 
 
+def _measured_section(parameter_set) -> list[str]:
+    """The measured lines, for a package of the loop set (whose figures they are)."""
+    if parameter_set is None or parameter_set.parameters != LOOP_SET:
+        return []
+    return ["## Measured on each master", "", *measured_lines(), ""]
+
+
 def readme_text(spec, models: dict[str, str], ssp_name: str, master: str,
                 parameter_set) -> str:
     """The bundle's README for ``spec`` (parameters already bound) and ``master``.
@@ -128,6 +192,7 @@ def readme_text(spec, models: dict[str, str], ssp_name: str, master: str,
         f"Communication step: **{step:g} s** (stop time {stop:g} s). "
         + _parameter_set_text(master, step, parameter_set)[0],
         "",
+        *_measured_section(parameter_set),
         "## What every host needs",
         "",
         "The FMUs run Python code (`needsExecutionTool=\"true\"`): CPython 3.11 or newer, "

@@ -1,6 +1,7 @@
 """Write the golden references of tests/golden/ from the independent transcriptions.
 
-    python -m tests.golden.make_golden [--only plant,csmc,fsmc,observer,encoder,closed-loop]
+    python -m tests.golden.make_golden [--only plant,csmc,fsmc,observer,kalman_observer,
+                                                encoder,closed-loop]
 
 Regenerating is a deliberate act (a reviewed commit of the changed files), never done
 by the tests. Nothing here imports flexlink: the references come from
@@ -26,7 +27,7 @@ STEP = 1e-3
 STOP = 1.0
 #: |fmu - ref| <= RelTol * max |ref| per output (README.md: how each was chosen)
 REL_TOL = {"FlexlinkPlant": 3e-4, "FlexlinkCsmc": 1e-10, "FlexlinkFsmc": 1e-10,
-           "FlexlinkObserver": 5e-10, "FlexlinkEncoder": 1e-15}
+           "FlexlinkObserver": 5e-10, "FlexlinkKalmanObserver": 1e-7, "FlexlinkEncoder": 1e-15}
 PLANT_OUTPUTS = ("theta", "q1", "q2", "theta_dot", "q1_dot", "q2_dot", "tip_deflection",
                  "tip_x", "tip_y", "energy")
 CONTROLLER_OUTPUTS = {"FlexlinkCsmc": ("tau", "s", "phi"),
@@ -139,6 +140,43 @@ def observer_run(signals: dict) -> None:
                "innovation": rows.T[4]})
 
 
+def kalman_observer_run(signals: dict) -> None:
+    """The Kalman observer at its defaults: the test-bed model (two modes at 1 ms), R =
+    floor^2 = 1e-10, both process noises 9e-6, the time-varying filter from P0 =
+    diag(0.1, 0.01, 0.01, 1, 1, 1)^2 at the samples before 0.02 s, the steady-state gain
+    from then on; prior (0.1, 0.004, 0, 0.2, 0.5, 0). Input and convention as the
+    observer's."""
+    t = times()
+    theta, tau = signals["theta"], signals["tau"]
+    r, h = 1e-5 ** 2, STEP
+    ad, bd, qd, steady = observer.kalman_design(2, r, 9e-6, 9e-6, h)
+    startup = round(observer.STARTUP_TIME / h)
+    p0 = np.diag(np.square([0.1, 0.01, 0.01, 1.0, 1.0, 1.0]))
+    gains = observer.time_varying_gains(ad, qd, r, p0, startup)
+    published = [0, 1, 3, 4]
+    prior = np.array([0.1, 0.004, 0.0, 0.2, 0.5, 0.0])
+
+    def corrected(k: int, measured: float):
+        gain = gains[k] if k < startup else steady
+        innovation = measured - prior[0]
+        return [*(prior + gain * innovation)[published], innovation], prior + gain * innovation
+
+    row, estimate = corrected(0, float(theta[0]))
+    rows = [row]
+    for k in range(len(t) - 1):
+        _, estimate = corrected(k, float(theta[k]))       # u(t_k) set: corrected at once
+        prior = ad @ estimate + bd * float(tau[k])         # doStep: predict ...
+        row, _ = corrected(k + 1, float(theta[k]))         # ... theta_k held
+        rows.append(row)
+    rows = np.array(rows)
+    write_run("FlexlinkKalmanObserver", {"theta": theta, "tau": tau,
+                                         "theta_time": np.full(len(t), -1.0),
+                                         "tau_time": np.full(len(t), -1.0),
+                                         "torque_lead": np.zeros(len(t))},
+              {**dict(zip(OBSERVER_OUTPUTS[:4], rows.T[:4], strict=True)), "estimate_time": t,
+               "innovation": rows.T[4]})
+
+
 def encoder_run(signals: dict) -> None:
     """The encoder at its defaults (4096 counts, no noise, bias or delay): the plant
     reference's theta rounded half up to the count, q = 2 pi / 4096, by numpy. The FMU
@@ -221,10 +259,11 @@ def closed_loops() -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default="plant,csmc,fsmc,observer,encoder,closed-loop")
+    parser.add_argument("--only", default="plant,csmc,fsmc,observer,kalman_observer,encoder,"
+                                           "closed-loop")
     parts = set(parser.parse_args().only.split(","))
     signals = None
-    if parts & {"plant", "observer", "encoder"}:
+    if parts & {"plant", "observer", "kalman_observer", "encoder"}:
         signals = plant()
     if "csmc" in parts:
         controller("FlexlinkCsmc")
@@ -232,6 +271,8 @@ def main() -> int:
         controller("FlexlinkFsmc")
     if "observer" in parts:
         observer_run(signals)
+    if "kalman_observer" in parts:
+        kalman_observer_run(signals)
     if "encoder" in parts:
         encoder_run(signals)
     if "closed-loop" in parts:
