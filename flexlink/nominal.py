@@ -13,18 +13,26 @@ hold (:func:`linearise`, :func:`zoh`, :class:`ZohPredictor`): the observer desig
 its gain on it, the controllers predict one step ahead on it, and the linear loop
 analysis (:mod:`flexlink.analysis`) models both with it.
 
+A controller that sees its state inputs one step late (a Jacobi master) predicts
+them on this model; what the model leaves out (the test bed's second elastic
+mode) it corrects from the model's own one-step prediction error
+(:func:`lag_correction`), with a gain designed on the test-bed model.
+
 This module is the one definition of those functions for the FMUs, the reference
 runner, the analysis and the tests.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .fmus.matrix_exponential import expm
 from .physics import LinkModel, LinkParameters
 
-__all__ = ["DesignModel", "g_hat_r1", "g_hat_r2", "linearise", "zoh", "ZohPredictor"]
+__all__ = ["DesignModel", "g_hat_r1", "g_hat_r2", "linearise", "zoh", "ZohPredictor",
+           "law_gain", "LagCorrection", "lag_correction"]
 
 #: Step of the complex-step derivative (no subtractive cancellation at any size).
 _CSTEP = 1e-30
@@ -152,3 +160,174 @@ class ZohPredictor:
         x0, x1, x2, x3 = x
         return tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * tau
                      for a0, a1, a2, a3, b in rows)
+
+
+def law_gain(lam: float = 40.0, design: DesignModel | None = None, coupling_scale: float = 1.0,
+             modal_damping: float = 0.0, hub_damping: float = 0.0,
+             reaching: bool = False) -> np.ndarray:
+    """``K`` of the sliding-mode law linearised at the set-point.
+
+    ``tau = K [theta - theta_d, q1, theta_dot, q1_dot]`` with ``K = -(A_3 +
+    [lambda^2, 0, 2 lambda, 0]) / b1(0)`` inside the boundary layer and, with
+    ``reaching``, ``K = -(A_3 + [0, 0, lambda, 0]) / b1(0)`` (the equivalent control
+    alone); ``A_3`` is the hub-acceleration row of :func:`linearise`, scaled by
+    ``coupling_scale``, with ``modal_damping`` added on ``q1_dot`` and ``hub_damping``
+    on ``theta_dot`` (the controllers' parameters of those names).
+    """
+    design = design or DesignModel()
+    a, _ = linearise(design)
+    surface = [0.0, 0.0, lam, 0.0] if reaching else [lam * lam, 0.0, 2.0 * lam, 0.0]
+    model = coupling_scale * a[2] + np.array([0.0, 0.0, hub_damping, modal_damping])
+    return -(model + np.array(surface)) / design.b1(0.0)
+
+
+#: Scale of the correction gain's entries (per unit theta, q1, theta_dot, q1_dot
+#: residual) in the design's iteration: the entries found are of these orders.
+_GAIN_SCALE = np.array([1e5, 1e5, 1e2, 1e2])
+#: The design's iterations and the relative mismatch of the slow mode it accepts.
+_DESIGN_ITERATIONS = 30
+_DESIGN_TOLERANCE = 1e-9
+
+
+class LagCorrection(NamedTuple):
+    """The lag correction designed for one step (see :func:`lag_correction`).
+
+    Attributes
+    ----------
+    gain : numpy.ndarray
+        ``g`` [N m per unit residual of theta, q1, theta_dot, q1_dot]; zero when the
+        design did not converge.
+    on_time, late, corrected : complex
+        The slow loop mode [rad/s] of the design loop with the controller on time,
+        one step late on the model's prediction alone, and one step late with the
+        correction.
+    converged : bool
+        Whether ``corrected`` matches ``on_time`` (relative mismatch below 1e-9).
+    radius : float
+        Spectral radius of the corrected late loop (of the uncorrected one when the
+        correction is rejected).
+    used : bool
+        Whether the correction is used: converged, and the corrected late loop
+        stable (radius below 1). Otherwise ``gain`` is zero: at 2 ms the match
+        of the slow mode destabilises the aliased second mode.
+    """
+
+    gain: np.ndarray
+    on_time: complex
+    late: complex
+    corrected: complex
+    converged: bool
+    radius: float
+    used: bool
+
+
+def _slow_mode(matrix: np.ndarray, h: float, below: float) -> complex:
+    """The least damped eigenvalue slower than ``below`` [rad/s], as ``ln(z) / h``."""
+    z = np.linalg.eigvals(matrix)
+    z = z[np.abs(z) > 1e-9]
+    s = np.log(z.astype(complex)) / h
+    slow = s[np.abs(s) < below]
+    best = slow[np.argmax(slow.real)]
+    return complex(best.real, abs(best.imag))
+
+
+def _late_loop(plant_a: np.ndarray, plant_b: np.ndarray, out: np.ndarray, gain: np.ndarray,
+               ad: np.ndarray, bd: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """The loop with the controller one step late: ``tau_k = K (Ad u_(k-1) + Bd tau_(k-1))
+    + g (u_(k-1) - Ad u_(k-2) - Bd tau_(k-2))``, ``u_k = out p_k``. State ``[p, u_(k-1),
+    u_(k-2), tau_(k-1), tau_(k-2)]``."""
+    n = plant_a.shape[0]
+    size = n + 10
+    law = np.zeros(size)  # tau_k as a row on the state
+    law[n:n + 4] = gain @ ad + g
+    law[n + 4:n + 8] = -g @ ad
+    law[n + 8] = gain @ bd
+    law[n + 9] = -g @ bd
+    loop = np.zeros((size, size))
+    loop[:n] = np.outer(plant_b, law)
+    loop[:n, :n] += plant_a
+    loop[n:n + 4, :n] = out
+    loop[n + 4:n + 8, n:n + 4] = np.eye(4)
+    loop[n + 8] = law
+    loop[n + 9, n + 8] = 1.0
+    return loop
+
+
+def lag_correction(h: float, gain: np.ndarray, design: DesignModel | None = None,
+                   plant: LinkParameters | None = None) -> LagCorrection:
+    """The gain ``g`` of the correction a one-step-late controller adds to its torque.
+
+    A controller whose state inputs ``u`` arrive one step late takes the law at
+    ``Ad u_(k-1) + Bd tau_(k-1)`` (:class:`ZohPredictor`). On the test bed that
+    prediction misses the second elastic mode, and the loop's slow mode (the
+    final approach to the set-point) is less damped than with the inputs on time.
+    The correction adds ``g r`` to the torque, ``r = u_(k-1) - (Ad u_(k-2) + Bd
+    tau_(k-2))`` the design model's own one-step prediction error: zero for
+    inputs the model explains (a one-mode link, to its 2-3 % perturbation), so
+    the correction acts on what the model leaves out.
+
+    ``g`` (when used, see :class:`LagCorrection`) makes the slow mode of the
+    linear loop on ``plant`` (the test bed, two modes, by default) with the
+    controller one step late equal to that with the controller on time (true
+    states, law ``tau = gain u``, the boundary layer; the loop of
+    :mod:`flexlink.analysis`): two real conditions on four entries,
+    the least-norm solution (in the scale of ``_GAIN_SCALE``) by Gauss-Newton
+    from ``g = 0``.
+
+    Parameters
+    ----------
+    h : float
+        Communication step [s].
+    gain : numpy.ndarray
+        The law's ``K`` (:func:`law_gain`).
+    design : DesignModel, optional
+        The prediction's model (the paper's by default).
+    plant : LinkParameters, optional
+        The test bed the correction is designed on (the paper's link, two modes,
+        by default).
+
+    Returns
+    -------
+    LagCorrection
+    """
+    link = LinkModel(plant or LinkParameters(n_modes=2))
+    a, b = link.linear_system()
+    plant_a, plant_b = zoh(a, b, h)
+    n = link.n_coordinates
+    out = np.zeros((4, 2 * n))
+    for row, col in enumerate((0, 1, n, n + 1)):
+        out[row, col] = 1.0
+    ad, bd = zoh(*linearise(design), h)
+    gain = np.asarray(gain, dtype=float)
+    below = float(link.free_hub_frequencies()[0])
+    on_time = _slow_mode(plant_a + np.outer(plant_b, gain @ out), h, below)
+
+    def mismatch(x: np.ndarray) -> np.ndarray:
+        mode = _slow_mode(_late_loop(plant_a, plant_b, out, gain, ad, bd, x * _GAIN_SCALE),
+                          h, below)
+        return np.array([mode.real - on_time.real, mode.imag - on_time.imag])
+
+    x = np.zeros(4)
+    late = complex(*(mismatch(x) + [on_time.real, on_time.imag]))
+    converged = False
+    for _ in range(_DESIGN_ITERATIONS):
+        f = mismatch(x)
+        if np.hypot(*f) <= _DESIGN_TOLERANCE * abs(on_time):
+            converged = True
+            break
+        jac = np.column_stack([(mismatch(x + 1e-6 * e) - f) / 1e-6 for e in np.eye(4)])
+        x = x - np.linalg.lstsq(jac, f, rcond=None)[0]
+        if not np.all(np.isfinite(x)):
+            break
+    f = mismatch(x) if np.all(np.isfinite(x)) else np.array([np.inf, np.inf])
+    converged = converged or bool(np.hypot(*f) <= _DESIGN_TOLERANCE * abs(on_time))
+    g = x * _GAIN_SCALE if converged else np.zeros(4)
+    corrected = complex(*(mismatch(g / _GAIN_SCALE) + [on_time.real, on_time.imag]))
+    radius = float(np.abs(np.linalg.eigvals(
+        _late_loop(plant_a, plant_b, out, gain, ad, bd, g))).max())
+    used = converged and radius < 1.0
+    if not used:
+        g = np.zeros(4)
+        radius = float(np.abs(np.linalg.eigvals(
+            _late_loop(plant_a, plant_b, out, gain, ad, bd, g))).max())
+    return LagCorrection(g, on_time, late, corrected, converged, radius, used)

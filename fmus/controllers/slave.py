@@ -15,7 +15,9 @@ hands it its state (0 on flexlink's Gauss-Seidel and on a step-then-pass master,
 takes effect over those steps, with the torques held over them: the same parameters
 serve every master. That time is its own, less the plant's ``torque_lead`` (a
 master that steps the controller before the plant applies each torque a step
-before the time it was made for). ``predict_steps`` is then not used.
+before the time it was made for). ``predict_steps`` is then not used. One step
+late, the torque also gets the core's lag correction
+(:meth:`SlidingModeCore.lag_torque`, from the inputs of the two latest samples).
 
 With ``predict_steps = 1`` (for a master that passes the torque on one step
 late, e.g. a Jacobi one) ``fmi2DoStep`` also predicts the state at ``t_k+1``, and
@@ -237,6 +239,8 @@ class _ControllerSlave(TableSlave):
         self._step = 0.0
         self._law_state, self._law_time = self._inputs(), self.time
         self._torques: deque[tuple[float, float]] = deque(maxlen=_MAX_LAG)
+        #: ``(state_time, state inputs)`` of the latest torque made from stamped inputs.
+        self._received: tuple[float, tuple[float, float, float, float]] | None = None
 
     def on_inputs_changed(self, names: Sequence[str]) -> None:
         if all(map(math.isfinite, map(self.__dict__.__getitem__, names))):
@@ -282,10 +286,11 @@ class _ControllerSlave(TableSlave):
         if self._made_at == t:
             return
         self._made_at = t
-        x = self._inputs()
+        x = received = self._inputs()
         h = self._step
         effect = t  # when the plant starts to hold the torque made now
         start = self.state_time
+        correction = 0.0
         if h > 0.0 and (start != t or self.torque_lead):  # on time: nothing to bring forward
             lead = self.torque_lead
             lead = max(-_MAX_LAG, min(_MAX_LAG, round(lead / h))) if lead else 0
@@ -294,9 +299,17 @@ class _ControllerSlave(TableSlave):
             if lag > 0:
                 x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)
                                               for i in range(min(lag, _MAX_LAG))], h)
+            previous = self._received
+            if lag == 1 and previous is not None and abs(start - h - previous[0]) < 0.5 * h:
+                correction = self.core.lag_torque(
+                    effect, received, previous[1],
+                    self._torque_at(start + (lead - 1) * h, h), h)
+        self._received = (start, received)
         # the law at the state and the time the torque meets (switch-on, reference)
         self._law_state, self._law_time = x, effect
         self._evaluation = out = self.core.evaluate(effect, x)
+        if correction:
+            out = self._evaluation = out._replace(tau=out.tau + correction)
         self._write(out)
         self._torques.append((t, out.tau))
 

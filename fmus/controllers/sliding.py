@@ -25,7 +25,10 @@ states to ``t_k + h`` with ``k`` and ``wdot`` held (zero-order hold): Phi exactl
 
 Lag compensation (:meth:`SlidingModeCore.state_after`): a controller whose state
 inputs are time-stamped predicts them over the steps they are late, with the
-torques it held over those steps, on the same model.
+torques it held over those steps, on the same model. One step late, the torque
+also gets :meth:`SlidingModeCore.lag_torque`: the model's one-step prediction
+error, seen between the two latest inputs, times a gain designed for the step on
+the test-bed model (:func:`flexlink.nominal.lag_correction`); zero on time.
 
 One-step prediction (``predict_steps = 1``, for masters that delay the torque
 by a step, see :mod:`flexlink.orchestrator.schedules`): :meth:`SlidingModeCore.advance`
@@ -50,7 +53,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from ...nominal import DesignModel, ZohPredictor
+from ...nominal import DesignModel, ZohPredictor, lag_correction, law_gain
 from .fuzzy import MamdaniFis
 
 __all__ = [
@@ -355,6 +358,8 @@ class SlidingModeCore:
         self._lag_predictor: ZohPredictor | None = self.predictor
         #: The state predicted for the current sample (``predict_steps = 1``, after a step).
         self.predicted: tuple[float, float, float, float] | None = None
+        #: The lag correction's gain per step size (designed on first use).
+        self._lag_gains: dict[float, tuple[float, float, float, float]] = {}
 
     def eta_of(self, theta: float) -> float:
         """eta at hub angle ``theta``: constant (CSMC) or from the eta-FIS."""
@@ -427,6 +432,34 @@ class SlidingModeCore:
         for tau in torques:
             x = predictor.predict(x, tau, h)
         return x
+
+    def lag_gain(self, h: float) -> tuple[float, float, float, float]:
+        """The gain ``g`` of :meth:`lag_torque` for the step ``h``, designed on first use
+        (:func:`flexlink.nominal.lag_correction` for this controller's linearised law;
+        zero where that design is not used)."""
+        found = self._lag_gains.get(h)
+        if found is None:
+            p = self.params
+            gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping,
+                            p.hub_damping)
+            found = self._lag_gains[h] = tuple(
+                lag_correction(h, gain, self.design).gain.tolist())
+        return found
+
+    def lag_torque(self, t: float, x, previous, tau_previous: float, h: float) -> float:
+        """The torque added to the law taken one step late, at sample time ``t``.
+
+        ``x``: the state inputs as received (for ``t - h``); ``previous``: those of the
+        sample before (for ``t - 2 h``); ``tau_previous``: the torque held between
+        them. ``g r`` with ``r = x - (Ad previous + Bd tau_previous)``, the design
+        model's one-step prediction error (:class:`ZohPredictor`), and ``g`` from
+        :meth:`lag_gain`; 0 before the switch-on.
+        """
+        if t < self.params.t_on - _TIME_TOL:
+            return 0.0
+        g = self.lag_gain(h)
+        predicted = self.state_after(previous, [tau_previous], h)
+        return sum(gi * (xi - pi) for gi, xi, pi in zip(g, x, predicted, strict=True))
 
     def law_state(self, x):
         """The state the law is taken at for the inputs ``x``: ``x`` itself, or the
