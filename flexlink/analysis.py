@@ -27,7 +27,11 @@ controller
     linearised at the set-point (``b1`` is even in ``q``): ``tau = K (x - x_d)``.
     ``predict_steps = 0``: ``tau_k = K u_k`` (feedthrough). ``predict_steps = 1``:
     state ``xp_k``, ``tau_k = K xp_k`` and ``xp_(k+1) = Ad u_k + Bd tau_k`` on the
-    nominal model (:class:`flexlink.nominal.ZohPredictor`), no feedthrough.
+    nominal model (:class:`flexlink.nominal.ZohPredictor`), no feedthrough: on a
+    Jacobi master, the time-stamped controller one step late. With
+    ``lag_correction`` that controller's correction too: ``tau_k = K xp_k + g
+    (u_(k-1) - xp_(k-1))``, ``g`` from :func:`flexlink.nominal.lag_correction`
+    (states ``xp_k, u_(k-1), xp_(k-1)``).
 
 The components are wired as :func:`flexlink.orchestrator.system.preset` wires the
 FMUs (``u = W y``), and the schedule closes the loop as
@@ -83,7 +87,8 @@ from scipy.linalg import block_diag
 
 from .fmus.observer.design import C_THETA, check_poles, place_current_estimator
 from .fmus.observer.luenberger import DEFAULT_POLES
-from .nominal import DesignModel, linearise, zoh
+from .nominal import DesignModel, lag_correction, linearise, zoh
+from .nominal import law_gain as nominal_law_gain
 from .orchestrator.system import preset
 from .physics import LinkModel, LinkParameters
 
@@ -153,6 +158,9 @@ class LoopDesign:
         The observer's output form (the FMU parameter of that name).
     predict_steps : {0, 1}
         The controllers' one-step prediction (the FMU parameter of that name).
+    lag_correction : bool
+        With ``predict_steps = 1``: the time-stamped controller one step late,
+        with its lag correction (:func:`flexlink.nominal.lag_correction`).
     lam : float
         Sliding-surface slope lambda [1/s].
     coupling_scale, modal_damping, hub_damping : float
@@ -166,6 +174,7 @@ class LoopDesign:
     observer_poles: tuple[complex, ...] = tuple(DEFAULT_POLES)
     prediction_estimator: bool = False
     predict_steps: int = 0
+    lag_correction: bool = False
     lam: float = 40.0
     coupling_scale: float = 1.0
     modal_damping: float = 0.0
@@ -183,6 +192,9 @@ class LoopDesign:
             problems.append(f"predict_steps = {self.predict_steps!r}: allowed: 0, 1")
         if not (math.isfinite(self.lam) and self.lam > 0.0):
             problems.append(f"lambda = {self.lam!r}: must be finite and > 0")
+        if self.lag_correction and self.predict_steps != 1:
+            problems.append("lag_correction = True: needs predict_steps = 1 (the controller "
+                            "one step late)")
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -295,16 +307,13 @@ def law_gain(lam: float = 40.0, phase: str = "boundary-layer",
     [0, 0, lambda, 0]) / b1(0)`` in the reaching phase (the equivalent control alone),
     ``A_3`` the hub-acceleration row of :func:`flexlink.nominal.linearise`, scaled by
     ``coupling_scale``, with ``modal_damping`` added on ``q1_dot`` and ``hub_damping``
-    on ``theta_dot`` (the controllers' parameters of those names).
+    on ``theta_dot`` (the controllers' parameters of those names;
+    :func:`flexlink.nominal.law_gain`, the one definition).
     """
     if phase not in PHASES:
         raise ValueError(f"phase = {phase!r}: allowed: {', '.join(PHASES)}")
-    design = design or DesignModel()
-    a, _ = linearise(design)
-    surface = [lam * lam, 0.0, 2.0 * lam, 0.0] if phase == "boundary-layer" else \
-        [0.0, 0.0, lam, 0.0]
-    model = coupling_scale * a[2] + np.array([0.0, 0.0, hub_damping, modal_damping])
-    return -(model + np.array(surface)) / design.b1(0.0)
+    return nominal_law_gain(lam, design, coupling_scale, modal_damping, hub_damping,
+                            reaching=phase == "reaching")
 
 
 @lru_cache(maxsize=4)
@@ -366,15 +375,35 @@ def observer_block(h: float, poles: Sequence[complex] = DEFAULT_POLES,
 
 def controller_block(h: float, lam: float = 40.0, predict_steps: int = 0,
                      phase: str = "boundary-layer", coupling_scale: float = 1.0,
-                     modal_damping: float = 0.0, hub_damping: float = 0.0) -> Block:
-    """The law in ``phase``; inputs the four states, output ``tau``."""
+                     modal_damping: float = 0.0, hub_damping: float = 0.0,
+                     lag_correction: bool = False) -> Block:
+    """The law in ``phase``; inputs the four states, output ``tau``. ``lag_correction``
+    (with ``predict_steps = 1``): with the correction, its gain designed on the law
+    inside the boundary layer whatever the phase (as the controllers do)."""
     gain = law_gain(lam, phase, None, coupling_scale, modal_damping, hub_damping)[None, :]
     inputs, outputs = ("theta", "q1", "theta_dot", "q1_dot"), ("tau",)
     if predict_steps == 0:
         return Block(np.zeros((0, 0)), np.zeros((0, 4)), np.zeros((1, 0)), gain, inputs,
                      outputs)
     ad, bd = _design_zoh(h)
-    return Block(np.outer(bd, gain), ad, gain, np.zeros((1, 4)), inputs, outputs)
+    if not lag_correction:
+        return Block(np.outer(bd, gain), ad, gain, np.zeros((1, 4)), inputs, outputs)
+    g = _lag_gain(h, lam, coupling_scale, modal_damping, hub_damping)
+    eye, zero = np.eye(4), np.zeros((4, 4))
+    c = np.concatenate([gain[0], g, -g])[None, :]  # K xp_k + g (u_(k-1) - xp_(k-1))
+    a = np.block([[zero, zero, zero], [zero, zero, zero], [eye, zero, zero]])
+    a[:4] += np.outer(bd, c[0])
+    b = np.vstack([ad, eye, zero])
+    return Block(a, b, c, np.zeros((1, 4)), inputs, outputs)
+
+
+@lru_cache(maxsize=16)
+def _lag_gain(h: float, lam: float, coupling_scale: float, modal_damping: float,
+              hub_damping: float) -> np.ndarray:
+    gain = nominal_law_gain(lam, None, coupling_scale, modal_damping, hub_damping)
+    g = lag_correction(h, gain).gain
+    g.flags.writeable = False  # shared by every caller (cached)
+    return g
 
 
 def _wiring(design: LoopDesign, phase: str, plant: Mapping[str, float] | None = None):
@@ -388,7 +417,7 @@ def _wiring(design: LoopDesign, phase: str, plant: Mapping[str, float] | None = 
                                    design.prediction_estimator),
         "controller": controller_block(design.step, design.lam, design.predict_steps, phase,
                                        design.coupling_scale, design.modal_damping,
-                                       design.hub_damping),
+                                       design.hub_damping, design.lag_correction),
     }
     return blocks, spec.connections
 

@@ -120,6 +120,25 @@ def test_without_feedthrough_both_schedules_are_one_loop():
     np.testing.assert_allclose(spectra[0], spectra[1], rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("step", [5e-4, 1e-3])
+def test_stamped_jacobi_with_the_lag_correction_has_the_gauss_seidel_slow_mode(step):
+    """The stamped controller one step late with its lag correction, assembled by the
+    analysis' own wiring: the slow mode of the two-mode loop on true states is Gauss-Seidel's
+    (1 ms: -7.22 + 23.56j rad/s; -6.19 + 23.58j without the correction), the loop is
+    stable, and on the one-mode plant the mode stays within 0.5 % of Gauss-Seidel's."""
+    def slow(modes, master, **late):
+        return analyse(LoopDesign(step, plant_modes=modes, states="true", **late), master)
+
+    for modes, band in ((2, 1e-6), (1, 5e-3)):
+        reference = slow(modes, "gauss-seidel").slow_mode.s
+        late = slow(modes, "jacobi", predict_steps=1, lag_correction=True)
+        assert late.stable
+        assert abs(late.slow_mode.s - reference) <= band * abs(reference), modes
+    reference = slow(2, "gauss-seidel").slow_mode.s
+    plain = slow(2, "jacobi", predict_steps=1).slow_mode.s
+    assert -plain.real < 0.98 * -reference.real  # what the correction is for
+
+
 def test_bad_input_is_refused_naming_the_field():
     with pytest.raises(ValueError, match="master = 'parallel'"):
         analyse(LoopDesign(STEP), "parallel")
@@ -132,6 +151,8 @@ def test_bad_input_is_refused_naming_the_field():
         assert fragment in str(err.value)
     with pytest.raises(ValueError, match="negative real part"):
         analyse(LoopDesign(STEP, observer_poles=(1.0, -2.0, -3.0, -4.0)), "jacobi")
+    with pytest.raises(ValueError, match="lag_correction = True: needs predict_steps = 1"):
+        LoopDesign(STEP, lag_correction=True)
 
 
 # ---------------------------------------------------------- the parameter sets

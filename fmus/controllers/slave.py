@@ -117,6 +117,10 @@ def _common_parameters(F3: float) -> tuple[Variable, ...]:
                  "0: the set-point theta_d from the switch-on (the paper's); > 0: a "
                  "minimum-jerk reference from the angle at the switch-on to theta_d in this "
                  "time", "s", min=0.0),
+        Variable("lag_correction", "parameter", True,
+                 "With stamped state inputs one step late: add the lag correction (the "
+                 "design model's one-step prediction error times a gain designed for the "
+                 "step); false: the law at the predicted state alone", type="Boolean"),
         Variable("predict_steps", "parameter", 0,
                  "0: the law at the inputs; 1: at the state doStep predicts one step ahead "
                  "(one-mode nominal model, ZOH, the torque held) for masters that delay the "
@@ -300,7 +304,8 @@ class _ControllerSlave(TableSlave):
                 x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)
                                               for i in range(min(lag, _MAX_LAG))], h)
             previous = self._received
-            if lag == 1 and previous is not None and abs(start - h - previous[0]) < 0.5 * h:
+            if (lag == 1 and previous is not None and self.lag_correction
+                    and abs(start - h - previous[0]) < 0.5 * h):
                 correction = self.core.lag_torque(
                     effect, received, previous[1],
                     self._torque_at(start + (lead - 1) * h, h), h)

@@ -129,3 +129,27 @@ def test_the_controller_brings_late_states_to_its_time_on_the_zoh_model():
         for tau in torques:
             z = step[:4, :4] @ z + step[:4, 4] * tau
         np.testing.assert_allclose(core.state_after(x, torques, H), z, rtol=1e-10, atol=1e-13)
+
+
+def test_the_lag_torque_is_the_gain_on_the_design_models_prediction_error():
+    """lag_torque: g (x - (Ad previous + Bd tau)) with Ad, Bd an independent matrix
+    exponential and g the step's design (flexlink.nominal.lag_correction); zero for inputs
+    the model explains and before the switch-on."""
+    from flexlink.nominal import lag_correction, law_gain
+
+    core = SlidingModeCore(SmcParameters())
+    g = lag_correction(H, law_gain()).gain
+    assert core.lag_gain(H) == pytest.approx(tuple(g), rel=1e-12)
+    assert abs(g[1]) > 1e3  # a real correction at 1 ms
+    a, b = linearise(core.design)
+    augmented = np.zeros((5, 5))
+    augmented[:4, :4], augmented[:4, 4] = a, b
+    step = expm(augmented * H)
+    previous, tau = (0.2, 0.003, 1.5, -0.4), 12.0
+    explained = step[:4, :4] @ np.array(previous) + step[:4, 4] * tau
+    assert abs(core.lag_torque(0.5, tuple(explained), previous, tau, H)) < 1e-6
+    x = tuple(explained + np.array([1e-4, -2e-5, 3e-3, 0.01]))
+    want = float(g @ (np.array(x) - explained))
+    assert core.lag_torque(0.5, x, previous, tau, H) == pytest.approx(want, rel=1e-6)
+    assert abs(want) > 0.1
+    assert core.lag_torque(0.01, x, previous, tau, H) == 0.0  # before t_on = 0.02 s

@@ -27,12 +27,13 @@ def test_each_stamp_is_the_time_its_outputs_are_for(schedule, all_fmus):
         np.testing.assert_allclose(result.column(column), result.time, rtol=0, atol=1e-12)
 
 
+@pytest.mark.covers("FlexlinkCsmc.lag_correction=false")
 @pytest.mark.parametrize("states", ["observer", "true"])
 def test_stamps_on_jacobi_are_the_jacobi_sets_predictions(states, all_fmus):
     """On a Jacobi master the stamps show the FMUs the lag, and they compensate it as the
     Jacobi set's switches do (observer: the prediction form; controller: the law one step
-    ahead): the stamped loop with only the set's poles is the unstamped loop with the whole
-    set, to rounding."""
+    ahead): the stamped loop with only the set's poles, and the controller's lag
+    correction off, is the unstamped loop with the whole set, to rounding."""
     jacobi = validated_set("jacobi", STEP).parameters
     poles = {k: v for k, v in jacobi["observer"].items() if k != "prediction_estimator"}
 
@@ -41,7 +42,7 @@ def test_stamps_on_jacobi_are_the_jacobi_sets_predictions(states, all_fmus):
         spec.instances["controller"].parameters.update(controller)
         return CoSimulation(spec, all_fmus, schedule=Jacobi()).run()
 
-    stamped = run(preset("csmc", states, 2, stop=1.0), poles, {})
+    stamped = run(preset("csmc", states, 2, stop=1.0), poles, {"lag_correction": False})
     switched = run(drop_time_stamps(preset("csmc", states, 2, stop=1.0)),
                    jacobi["observer"], jacobi["controller"])
     assert stamped.complete and switched.complete
@@ -81,10 +82,9 @@ def test_one_fmu_set_runs_the_default_loop_alike_on_each_schedule(schedule, gaus
                                                                  all_fmus):
     """The default loop with one set for every master, against flexlink's Gauss-Seidel
     run of it: settling within 2 %, max |tip| and max |torque| within 10 %, final angle
-    within 1e-3 rad, rms torque at rest within 2x. Measured on Jacobi: 2.75 s / 4.33 mm /
-    91.2 N m / 0.36 N m against 2.75 / 4.36 / 91.7 / 0.18: the rest torque is 2.03x, the
-    one criterion missed (the tail of the final approach decays a little slower with the
-    step of delay the predictions bridge), held here at 2.1x; step-then-pass: the
+    within 1e-3 rad, rms torque at rest within 2x. Measured on Jacobi: 2.75 s / 4.36 mm /
+    91.6 N m / 0.18 N m against 2.75 / 4.36 / 91.7 / 0.18 (without the controllers' lag
+    correction the rest torque is 2.03x: see the test below); step-then-pass: the
     Gauss-Seidel run."""
     reference, ref_run = gauss_seidel_loop
     ours, result = _default_loop(schedule, all_fmus)
@@ -93,7 +93,27 @@ def test_one_fmu_set_runs_the_default_loop_alike_on_each_schedule(schedule, gaus
         assert ours[key] == pytest.approx(reference[key], rel=0.10), key
     assert abs(result.column("plant.theta")[-1] - ref_run.column("plant.theta")[-1]) < 1e-3
     ratio = ours["rms_torque_at_rest"] / reference["rms_torque_at_rest"]
-    assert 0.5 <= ratio <= 2.1, ratio
+    assert 0.5 <= ratio <= 2.0, ratio
+
+
+@pytest.mark.covers("FlexlinkFsmc.lag_correction=false")
+def test_the_lag_correction_is_what_keeps_the_jacobi_loop_quiet_at_rest(gauss_seidel_loop,
+                                                                        all_fmus):
+    """The default loop on Jacobi: with the controller's lag correction the rms torque at
+    rest is Gauss-Seidel's to 10 % (measured 1.00x); without it 2.03x (the tail of the
+    final approach decays slower, 6.2/s against 7.2/s in the linear analysis)."""
+    reference, _ = gauss_seidel_loop
+    rest = {}
+    for on in (True, False):
+        spec = preset("fsmc", "observer", 2, step=STEP, stop=5.0)
+        spec.instances["observer"].parameters.update({"communication_step": STEP, **ONE_SET})
+        spec.instances["controller"].parameters["lag_correction"] = on
+        result = CoSimulation(spec, all_fmus, schedule=Jacobi()).run()
+        assert result.complete, result.error
+        rest[on] = (summarise(result, roles_of(spec), math.pi / 2)["rms_torque_at_rest"]
+                    / reference["rms_torque_at_rest"])
+    assert rest[True] == pytest.approx(1.0, abs=0.1), rest
+    assert rest[False] > 1.8, rest
 
 
 def test_step_then_pass_runs_the_robust_default_job_of_gauss_seidel(all_fmus):
