@@ -1,7 +1,7 @@
 """One FMU set on every master schedule: the 8 loops against flexlink's Gauss-Seidel loop.
 
 Run: ``python studies/master_lag.py [--steps 0.001 0.0005 0.002] [--stop 5]
-[--observer NAME=VALUE ...] [--orders] [--json]``.
+[--observer NAME=VALUE ...] [--controller NAME=VALUE ...] [--orders] [--json]``.
 
 Each of the 8 loops (CSMC/FSMC x true/observer states x 1/2 plant modes, ideal
 sensor, the FMUs' own parameters but the observer's kind: the paper design, no
@@ -55,11 +55,13 @@ ONE_SET = {"kind": "kalman"}
 
 
 def run(loop: tuple[str, str, int], schedule: str, step: float, stop: float,
-        fmus: dict, observer: dict | None = None) -> dict:
-    """The summary of one loop on one schedule, with its final hub angle."""
+        fmus: dict, observer: dict | None = None, controller: dict | None = None) -> dict:
+    """The summary of one loop on one schedule, with its final hub angle. ``controller``:
+    parameters of the controller on top of its defaults (none by default)."""
     spec = preset(*loop, step=step, stop=stop)
     spec.instances["observer"].parameters.update(
         {"communication_step": step, **(ONE_SET if observer is None else observer)})
+    spec.instances["controller"].parameters.update(controller or {})
     result = CoSimulation(spec, fmus, schedule=schedule_named(schedule)).run()
     metrics = summarise(result, roles_of(spec), THETA_D) if result.values is not None else {}
     metrics["complete"] = result.complete
@@ -107,12 +109,13 @@ def cell(metrics: dict, missed: list[str]) -> str:
             f" {'ok' if not missed else ','.join(missed)}")
 
 
-def study(steps, stop: float, observer: dict | None = None) -> dict:
+def study(steps, stop: float, observer: dict | None = None,
+          controller: dict | None = None) -> dict:
     fmus = {key: cached_fmu(key) for key in FMU_SPECS}
     table = {}
     for step in steps:
         for loop in LOOPS:
-            runs = {name: run(loop, name, step, stop, fmus, observer)
+            runs = {name: run(loop, name, step, stop, fmus, observer, controller)
                     for name in SCHEDULES}
             for name in SCHEDULES:
                 missed = [] if name == "gauss-seidel" else failures(runs[name],
@@ -153,6 +156,9 @@ def main() -> None:
     parser.add_argument("--observer", nargs="*", metavar="NAME=VALUE", default=None,
                         help="the observer's parameters instead of the one set's "
                              "(kind=kalman); values read as TOML")
+    parser.add_argument("--controller", nargs="*", metavar="NAME=VALUE", default=None,
+                        help="parameters of the controller on top of its defaults (e.g. "
+                             "lag_correction=false); values read as TOML")
     parser.add_argument("--orders", action="store_true",
                         help="the default loops on each step-then-pass order instead")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
@@ -163,10 +169,14 @@ def main() -> None:
         for text in args.observer:
             _, name, value = parse_parameter_override(f"observer.{text}")
             observer[name] = value
+    controller = {}
+    for text in args.controller or ():
+        _, name, value = parse_parameter_override(f"controller.{text}")
+        controller[name] = value
     if args.orders:
         orders(args.steps[0], args.stop, observer)
         return
-    table = study(args.steps, args.stop, observer)
+    table = study(args.steps, args.stop, observer, controller)
     if args.json:
         print(json.dumps([{"step": step, "loop": list(loop), "schedule": name,
                            "metrics": metrics, "missed": missed}
