@@ -87,6 +87,10 @@ PREDICT_STEPS = (0, 1)
 #: torque finite (1e308 overflowed at initialization).
 THETA_D_MAX = 20 * math.pi
 
+#: The lag corrections designed in this process, by step, law gain and link parameters
+#: (each design takes tens of ms; every instance of a study's runs reuses it).
+_LAG_GAINS: dict = {}
+
 #: Tolerance on the activation instant, so that ``k * h`` rounding does not move it.
 _TIME_TOL = 1e-9
 
@@ -358,8 +362,8 @@ class SlidingModeCore:
         self._lag_predictor: ZohPredictor | None = self.predictor
         #: The state predicted for the current sample (``predict_steps = 1``, after a step).
         self.predicted: tuple[float, float, float, float] | None = None
-        #: The lag correction's gain per step size (designed on first use).
-        self._lag_gains: dict[float, tuple[float, float, float, float]] = {}
+        #: The lag correction's rows per step size (see :meth:`_lag_rows`).
+        self._lag_gains: dict[float, tuple] = {}
 
     def eta_of(self, theta: float) -> float:
         """eta at hub angle ``theta``: constant (CSMC) or from the eta-FIS."""
@@ -437,13 +441,23 @@ class SlidingModeCore:
         """The gain ``g`` of :meth:`lag_torque` for the step ``h``, designed on first use
         (:func:`flexlink.nominal.lag_correction` for this controller's linearised law;
         zero where that design is not used)."""
+        return self._lag_rows(h)[0]
+
+    def _lag_rows(self, h: float):
+        """``(g, g Ad, g Bd)`` for the step ``h`` (plain floats), from the design made
+        once per law, design model and step in the process."""
         found = self._lag_gains.get(h)
         if found is None:
             p = self.params
             gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping,
                             p.hub_damping)
-            found = self._lag_gains[h] = tuple(
-                lag_correction(h, gain, self.design).gain.tolist())
+            key = (h, tuple(gain.tolist()), self.design.link.params)
+            g = _LAG_GAINS.get(key)
+            if g is None:
+                g = _LAG_GAINS[key] = lag_correction(h, gain, self.design).gain
+            ad, bd = ZohPredictor(self.design).matrices(h)
+            found = self._lag_gains[h] = (tuple(g.tolist()), tuple((g @ ad).tolist()),
+                                          float(g @ bd))
         return found
 
     def lag_torque(self, t: float, x, previous, tau_previous: float, h: float) -> float:
@@ -457,9 +471,12 @@ class SlidingModeCore:
         """
         if t < self.params.t_on - _TIME_TOL:
             return 0.0
-        g = self.lag_gain(h)
-        predicted = self.state_after(previous, [tau_previous], h)
-        return sum(gi * (xi - pi) for gi, xi, pi in zip(g, x, predicted, strict=True))
+        (g0, g1, g2, g3), (a0, a1, a2, a3), b = self._lag_rows(h)
+        x0, x1, x2, x3 = x
+        p0, p1, p2, p3 = previous
+        # g r = g x - (g Ad) previous - (g Bd) tau: plain floats on the hot path
+        return (g0 * x0 + g1 * x1 + g2 * x2 + g3 * x3
+                - (a0 * p0 + a1 * p1 + a2 * p2 + a3 * p3) - b * tau_previous)
 
     def law_state(self, x):
         """The state the law is taken at for the inputs ``x``: ``x`` itself, or the
