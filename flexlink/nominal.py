@@ -208,8 +208,10 @@ class LagCorrection(NamedTuple):
         correction is rejected).
     used : bool
         Whether the correction is used: converged, and the corrected late loop
-        stable (radius below 1). Otherwise ``gain`` is zero: at 2 ms the match
-        of the slow mode destabilises the aliased second mode.
+        stable (radius below 1). Otherwise ``gain`` is zero (the law one step late
+        as without it): for the paper's law at 1.5 and 2 ms the match of the slow
+        mode destabilises the (aliased) second mode; for the robust design's laws
+        (:mod:`flexlink.designs`) it does too, so their runs are unchanged.
     """
 
     gain: np.ndarray
