@@ -1,8 +1,8 @@
 """One FMU set on every master: the 8 loops against flexlink's Gauss-Seidel loop.
 
 Run: ``python studies/master_lag.py [--steps 0.001 0.0005 0.002] [--stop 5]
-[--sensors ideal encoder] [--hosts ...] [--observer NAME=VALUE ...] [--orders]
-[--json] [--write-figures]``.
+[--sensors ideal encoder] [--hosts ...] [--observer NAME=VALUE ...]
+[--controller NAME=VALUE ...] [--orders] [--json] [--load FILE] [--write-figures]``.
 
 Each of the 8 loops (CSMC/FSMC x true/observer states x 1/2 plant modes), behind an
 ideal sensor and behind the 12-bit encoder, with the loop set bound
@@ -70,11 +70,12 @@ FIGURES = Path(__file__).resolve().parents[1] / "flexlink" / "export" / "loop_fi
 
 
 def loop_spec(loop: tuple[str, str, int], step: float, stop: float, sensor: str = "ideal",
-              observer: dict | None = None):
-    """The loop with the loop set bound as the exporter binds it (``observer``: the
-    observer's parameters given first, over the set's)."""
+              observer: dict | None = None, controller: dict | None = None):
+    """The loop with the loop set bound as the exporter binds it (``observer``,
+    ``controller``: their parameters given first, over the set's)."""
     spec = preset(*loop, step=step, stop=stop, sensor=sensor)
     spec.instances["observer"].parameters.update(observer or {})
+    spec.instances["controller"].parameters.update(controller or {})
     bind_set(spec, roles_of(spec), ParameterSet("any", step, LOOP_SET))
     return use_kalman_observer_fmu(spec)
 
@@ -142,14 +143,14 @@ def cell(metrics: dict, missed: list[str]) -> str:
 
 
 def study(steps, stop: float, sensors=SENSORS, hosts=HOSTS,
-          observer: dict | None = None) -> dict:
+          observer: dict | None = None, controller: dict | None = None) -> dict:
     """``{(step, sensor, loop, host): (metrics, missed)}`` (Gauss-Seidel always runs)."""
     fmus = {key: cached_fmu(key) for key in FMU_SPECS}
     table = {}
     for step in steps:
         for sensor in sensors:
             for loop in LOOPS:
-                spec = loop_spec(loop, step, stop, sensor, observer)
+                spec = loop_spec(loop, step, stop, sensor, observer, controller)
                 reference = measure(spec, run_spec(spec, "gauss-seidel", fmus))
                 table[step, sensor, loop, "gauss-seidel"] = (reference, [])
                 for host in hosts:
@@ -228,6 +229,9 @@ def main() -> None:
     parser.add_argument("--hosts", nargs="+", choices=HOSTS, default=list(HOSTS))
     parser.add_argument("--observer", nargs="*", metavar="NAME=VALUE", default=None,
                         help="observer parameters over the loop set's; values read as TOML")
+    parser.add_argument("--controller", nargs="*", metavar="NAME=VALUE", default=None,
+                        help="controller parameters over its defaults (e.g. "
+                             "lag_correction=false); values read as TOML")
     parser.add_argument("--orders", action="store_true",
                         help="the default loops on each step-then-pass order instead")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
@@ -237,22 +241,20 @@ def main() -> None:
     parser.add_argument("--write-figures", action="store_true",
                         help=f"write the 1 ms figures per host to {FIGURES.name}")
     args = parser.parse_args()
-    observer = None
-    if args.observer is not None:
-        observer = {}
-        for text in args.observer:
-            _, name, value = parse_parameter_override(f"observer.{text}")
-            observer[name] = value
+    observer, controller = ({name: value for _, name, value in (
+        parse_parameter_override(f"{role}.{text}") for text in given)} if given is not None
+        else None for role, given in (("observer", args.observer),
+                                      ("controller", args.controller)))
     if args.orders:
         orders(args.steps[0], args.stop, observer)
         return
-    if args.write_figures and (observer or 1e-3 not in args.steps or args.stop != 5.0
+    if args.write_figures and (observer or controller or 1e-3 not in args.steps or args.stop != 5.0
                                or set(args.hosts) != set(HOSTS)
                                or set(args.sensors) != set(SENSORS)):
         parser.error("--write-figures: the figures are of the defaults (1 ms among --steps, "
-                     "--stop 5, every host and sensor, no --observer)")
+                     "--stop 5, every host and sensor, no --observer or --controller)")
     table = (load(args.load) if args.load
-             else study(args.steps, args.stop, args.sensors, args.hosts, observer))
+             else study(args.steps, args.stop, args.sensors, args.hosts, observer, controller))
     if args.load:
         args.steps = sorted({step for step, *_ in table}, reverse=True)
     if args.write_figures:

@@ -25,7 +25,10 @@ states to ``t_k + h`` with ``k`` and ``wdot`` held (zero-order hold): Phi exactl
 
 Lag compensation (:meth:`SlidingModeCore.state_after`): a controller whose state
 inputs are time-stamped predicts them over the steps they are late, with the
-torques it held over those steps, on the same model.
+torques it held over those steps, on the same model. One step late, the torque
+also gets :meth:`SlidingModeCore.lag_torque`: the model's one-step prediction
+error, seen between the two latest inputs, times a gain designed for the step on
+the test-bed model (:func:`flexlink.nominal.lag_correction`); zero on time.
 
 One-step prediction (``predict_steps = 1``, for masters that delay the torque
 by a step, see :mod:`flexlink.orchestrator.schedules`): :meth:`SlidingModeCore.advance`
@@ -50,7 +53,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from ...nominal import DesignModel, ZohPredictor
+from ...nominal import DesignModel, ZohPredictor, lag_correction, law_gain
 from .fuzzy import MamdaniFis
 
 __all__ = [
@@ -83,6 +86,10 @@ PREDICT_STEPS = (0, 1)
 #: beyond any move of the test bed, it keeps ``lambda * (theta - theta_d)`` and the
 #: torque finite (1e308 overflowed at initialization).
 THETA_D_MAX = 20 * math.pi
+
+#: The lag corrections designed in this process, by step, law gain and link parameters
+#: (each design takes tens of ms; every instance of a study's runs reuses it).
+_LAG_GAINS: dict = {}
 
 #: Tolerance on the activation instant, so that ``k * h`` rounding does not move it.
 _TIME_TOL = 1e-9
@@ -355,6 +362,8 @@ class SlidingModeCore:
         self._lag_predictor: ZohPredictor | None = self.predictor
         #: The state predicted for the current sample (``predict_steps = 1``, after a step).
         self.predicted: tuple[float, float, float, float] | None = None
+        #: The lag correction's rows per step size (see :meth:`_lag_rows`).
+        self._lag_gains: dict[float, tuple] = {}
 
     def eta_of(self, theta: float) -> float:
         """eta at hub angle ``theta``: constant (CSMC) or from the eta-FIS."""
@@ -427,6 +436,47 @@ class SlidingModeCore:
         for tau in torques:
             x = predictor.predict(x, tau, h)
         return x
+
+    def lag_gain(self, h: float) -> tuple[float, float, float, float]:
+        """The gain ``g`` of :meth:`lag_torque` for the step ``h``, designed on first use
+        (:func:`flexlink.nominal.lag_correction` for this controller's linearised law;
+        zero where that design is not used)."""
+        return self._lag_rows(h)[0]
+
+    def _lag_rows(self, h: float):
+        """``(g, g Ad, g Bd)`` for the step ``h`` (plain floats), from the design made
+        once per law, design model and step in the process."""
+        found = self._lag_gains.get(h)
+        if found is None:
+            p = self.params
+            gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping,
+                            p.hub_damping)
+            key = (h, tuple(gain.tolist()), self.design.link.params)
+            g = _LAG_GAINS.get(key)
+            if g is None:
+                g = _LAG_GAINS[key] = lag_correction(h, gain, self.design).gain
+            ad, bd = ZohPredictor(self.design).matrices(h)
+            found = self._lag_gains[h] = (tuple(g.tolist()), tuple((g @ ad).tolist()),
+                                          float(g @ bd))
+        return found
+
+    def lag_torque(self, t: float, x, previous, tau_previous: float, h: float) -> float:
+        """The torque added to the law taken one step late, at sample time ``t``.
+
+        ``x``: the state inputs as received (for ``t - h``); ``previous``: those of the
+        sample before (for ``t - 2 h``); ``tau_previous``: the torque held between
+        them. ``g r`` with ``r = x - (Ad previous + Bd tau_previous)``, the design
+        model's one-step prediction error (:class:`ZohPredictor`), and ``g`` from
+        :meth:`lag_gain`; 0 before the switch-on.
+        """
+        if t < self.params.t_on - _TIME_TOL:
+            return 0.0
+        (g0, g1, g2, g3), (a0, a1, a2, a3), b = self._lag_rows(h)
+        x0, x1, x2, x3 = x
+        p0, p1, p2, p3 = previous
+        # g r = g x - (g Ad) previous - (g Bd) tau: plain floats on the hot path
+        return (g0 * x0 + g1 * x1 + g2 * x2 + g3 * x3
+                - (a0 * p0 + a1 * p1 + a2 * p2 + a3 * p3) - b * tau_previous)
 
     def law_state(self, x):
         """The state the law is taken at for the inputs ``x``: ``x`` itself, or the
