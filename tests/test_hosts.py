@@ -1,4 +1,4 @@
-"""The five FMUs through the C cross-check hosts fmusim and fmuCheck, with no environment lines.
+"""The six FMUs through the C cross-check hosts fmusim and fmuCheck, with no environment lines.
 
 FMI 2.0 FMUs through both hosts, FMI 3.0 FMUs through fmusim (the checker reads FMI 1.0
 and 2.0 only), with the same golden references.

@@ -1,13 +1,13 @@
-"""Run flexlink's five FMUs through fmusim and the FMU Compliance Checker, as any FMU.
+"""Run flexlink's six FMUs through fmusim and the FMU Compliance Checker, as any FMU.
 
 Run: ``python benchmarks/hosts/run_hosts.py --hosts HOSTS [--fmi 2|3] [--host NAME]
 [--fmus DIR] [--ref-dir DIR] [--work DIR] [--json FILE]``, with ``HOSTS`` the folder
 ``build_hosts.sh`` built (``bin/fmusim``, ``bin/fmuCheck.linux64``). Exit status 0 when
 every run passes.
 
-Both standards by default: the five FMI 2.0 FMUs through both hosts, the five FMI 3.0
+Both standards by default: the six FMI 2.0 FMUs through both hosts, the six FMI 3.0
 FMUs through fmusim (the checker reads FMI 1.0 and 2.0 only; :data:`STANDARDS`).
-``--fmi`` (repeatable) runs one standard; ``--fmus`` names a folder of five FMUs of one
+``--fmi`` (repeatable) runs one standard; ``--fmus`` names a folder of six FMUs of one
 standard, read from their model descriptions.
 
 Each FMU (built by ``flexlink fmus build --fmi N`` unless ``--fmus`` names a folder of
@@ -50,7 +50,8 @@ ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "golden"
 #: FMU key (``flexlink fmus build`` names) -> model identifier.
 MODELS = {"plant": "FlexlinkPlant", "csmc": "FlexlinkCsmc", "fsmc": "FlexlinkFsmc",
-          "observer": "FlexlinkObserver", "encoder": "FlexlinkEncoder"}
+          "observer": "FlexlinkObserver", "kalman_observer": "FlexlinkKalmanObserver",
+          "encoder": "FlexlinkEncoder"}
 #: Host name -> its executable under the hosts folder.
 HOSTS = {"fmusim": "bin/fmusim", "fmuCheck": "bin/fmuCheck.linux64"}
 #: FMI standard (major version) -> the hosts that run it.
@@ -271,7 +272,7 @@ def run_one(host: str, exe: Path, key: str, fmu: Path, ref_dir: Path, work: Path
 
 
 def build_fmus(out: Path, fmi: int = 2) -> dict[str, Path]:
-    """flexlink's five FMI ``fmi`` FMUs built by ``flexlink fmus build`` into ``out``."""
+    """flexlink's six FMI ``fmi`` FMUs built by ``flexlink fmus build`` into ``out``."""
     subprocess.run([sys.executable, "-m", "flexlink", "fmus", "build", "--fmi", str(fmi),
                     "--out", str(out)], check=True, capture_output=True, text=True, timeout=900)
     return {key: out / f"{model}.fmu" for key, model in MODELS.items()}
@@ -319,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fmi", action="append", type=int, choices=sorted(STANDARDS),
                         help="run the FMUs of this FMI standard only (repeatable; default: "
                              "2 and 3, or the standard of --fmus)")
-    parser.add_argument("--fmus", type=Path, help="folder with the five .fmu files of one "
+    parser.add_argument("--fmus", type=Path, help="folder with the six .fmu files of one "
                         "standard (default: built by `flexlink fmus build --fmi N` into the "
                         "work folder)")
     parser.add_argument("--ref-dir", type=Path, default=GOLDEN,
