@@ -147,7 +147,19 @@ def test_bind_set_records_every_value_it_sets_and_what_set_it():
     step = [b for b in made if b.option == "--step 0.001"]
     assert [(b.parameter, b.value) for b in step] == [("communication_step", PAPERS_STEP)]
     assert [b.parameter for b in made if b.option == "--sensor encoder"] == [
-        "kind", "measurement_resolution", "measurement_noise_std"]
+        "kind", "measurement_resolution", "measurement_noise_std", "lag_correction"]
+
+
+@pytest.mark.parametrize(("states", "master", "bound"), [
+    ("observer", "jacobi", False),       # the estimates' counts would be fed back
+    ("true", "jacobi", None),            # the plant's states: no quantisation in them
+    ("observer", "gauss-seidel", None),  # no lag: nothing to correct
+])
+def test_behind_an_encoder_a_lagging_controller_on_the_estimates_corrects_no_lag(
+        states, master, bound):
+    spec = preset("csmc", states, 2, PAPERS_STEP, STOP, "encoder")
+    bind_set(spec, roles_of(spec), validated_set(master, PAPERS_STEP))
+    assert spec.instances["controller"].parameters.get("lag_correction") is bound
 
 
 def test_without_a_sensor_the_observer_kind_is_the_fmus_default():
