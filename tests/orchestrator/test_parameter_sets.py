@@ -12,11 +12,8 @@ FMU, whose parameters are all numbers), run on
 and each run must, against flexlink's Gauss-Seidel run of the same loop with the same
 set at the same step: complete; settle (2 % band) within 2 %; have max |tip deflection|
 and max |torque| within 10 %; end within 1e-3 rad of its final hub angle; and keep the
-rms torque at rest (t > 3.5 s) within 2.5x. That last band is wider than the 2x the
-set is meant for: on the two-mode plant and on the observer's estimates the tail of the
-final approach decays a little slower on a Jacobi master (flexlink.analysis: the slow
-mode's decay 6.2/s against 7.2/s on Gauss-Seidel, two modes, true states), and at
-1 ms the rest torque is 2.0-2.2x (``studies/master_lag.py``).
+rms torque at rest (t > 3.5 s) within 2x (measured 0.97-1.21x: the controllers' lag
+correction gives the late loop the on-time loop's slow mode, ``studies/master_lag.py``).
 flexlink's Jacobi run equals libcosim's to 1e-9 of each signal's peak.
 
 The figures each set was chosen with are in its ``evidence``
@@ -53,7 +50,7 @@ JACOBI_STEPS = validated_steps("jacobi")
 SETTLING_BAND = 0.02
 PEAK_BAND = 0.10
 FINAL_BAND = 1e-3  # rad
-REST_FACTOR = 2.5
+REST_FACTOR = 2.0
 
 
 def _spec(loop, step):
