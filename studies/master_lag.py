@@ -160,7 +160,7 @@ def study(steps, stop: float, sensors=SENSORS, hosts=HOSTS,
                         if reference["complete"]:
                             try:
                                 ours = measure(spec, run_spec(spec, host, fmus))
-                            except RuntimeError:  # a foreign master's failed step
+                            except Exception:  # noqa: BLE001 - a foreign master's failed step
                                 pass
                         table[step, sensor, loop, host] = (ours, failures(ours, reference))
     return table
