@@ -167,9 +167,12 @@ def study(steps, stop: float, sensors=SENSORS, hosts=HOSTS,
 
 
 def load(path: Path) -> dict:
-    """The table of an earlier ``--json`` run."""
+    """The table of an earlier ``--json`` run (libcosim's log lines on the same stdout
+    are skipped)."""
+    text = next(line for line in reversed(path.read_text().splitlines())
+                if line.startswith("[{"))
     return {(row["step"], row["sensor"], tuple(row["loop"]), row["host"]):
-            (row["metrics"], row["missed"]) for row in json.loads(path.read_text())}
+            (row["metrics"], row["missed"]) for row in json.loads(text)}
 
 
 def figures(table: dict, step: float) -> dict:
