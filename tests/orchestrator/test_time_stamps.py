@@ -66,31 +66,43 @@ def test_stamps_on_jacobi_are_the_jacobi_sets_predictions(states, all_fmus):
 ONE_SET = LOOP_SET["observer"]
 
 
-def _default_loop(schedule: str, fmus) -> tuple[dict, object]:
-    """The default loop (FSMC on the observer, two modes) with :data:`ONE_SET`, 1 ms, 5 s."""
-    spec = preset("fsmc", "observer", 2, step=STEP, stop=5.0)
-    spec.instances["observer"].parameters.update({"communication_step": STEP, **ONE_SET})
+def _default_loop(schedule: str, fmus, step: float = STEP) -> tuple[dict, object]:
+    """The default loop (FSMC on the observer, two modes) with :data:`ONE_SET`, 5 s."""
+    spec = preset("fsmc", "observer", 2, step=step, stop=5.0)
+    spec.instances["observer"].parameters.update({"communication_step": step, **ONE_SET})
     result = CoSimulation(spec, fmus, schedule=schedule_named(schedule)).run()
     assert result.complete, result.error
     return summarise(result, roles_of(spec), math.pi / 2), result
 
 
 @pytest.fixture(scope="module")
-def gauss_seidel_loop(all_fmus):
-    return _default_loop("gauss-seidel", all_fmus)
+def gauss_seidel_loops(all_fmus):
+    return {step: _default_loop("gauss-seidel", all_fmus, step) for step in STEPS}
 
 
+@pytest.fixture(scope="module")
+def gauss_seidel_loop(gauss_seidel_loops):
+    return gauss_seidel_loops[STEP]
+
+
+#: The steps of the issue's range the default loop is held at on each schedule.
+STEPS = (0.5e-3, 1e-3, 2e-3)
+
+
+@pytest.mark.parametrize("step", STEPS, ids=[f"{s * 1e3:g}ms" for s in STEPS])
 @pytest.mark.parametrize("schedule", ["jacobi", "step-then-pass"])
-def test_one_fmu_set_runs_the_default_loop_alike_on_each_schedule(schedule, gauss_seidel_loop,
-                                                                 all_fmus):
+def test_one_fmu_set_runs_the_default_loop_alike_on_each_schedule(schedule, step,
+                                                                 gauss_seidel_loops, all_fmus):
     """The default loop with one set for every master, against flexlink's Gauss-Seidel
-    run of it: settling within 2 %, max |tip| and max |torque| within 10 %, final angle
-    within 1e-3 rad, rms torque at rest within 2x. Measured on Jacobi: 2.75 s / 4.36 mm /
-    91.6 N m / 0.18 N m against 2.75 / 4.36 / 91.7 / 0.18 (without the controllers' lag
-    correction the rest torque is 2.03x: see the test below); step-then-pass: the
+    run of it at the same step: settling within 2 %, max |tip| and max |torque| within
+    10 %, final angle within 1e-3 rad, rms torque at rest within 2x. Measured on Jacobi
+    at 1 ms: 2.75 s / 4.36 mm / 91.6 N m / 0.18 N m against 2.75 / 4.36 / 91.7 / 0.18
+    (without the controllers' lag correction the rest torque is 2.03x: see the test
+    below); at 0.5 ms 1.00x, at 2 ms (no correction there, the model of one mode)
+    4.43 mm / 93.0 N m / 5.4 N m against 4.34 / 91.2 / 3.7; step-then-pass: the
     Gauss-Seidel run."""
-    reference, ref_run = gauss_seidel_loop
-    ours, result = _default_loop(schedule, all_fmus)
+    reference, ref_run = gauss_seidel_loops[step]
+    ours, result = _default_loop(schedule, all_fmus, step)
     assert ours["settling_time"] == pytest.approx(reference["settling_time"], rel=0.02)
     for key in ("max_abs_tip_deflection", "max_abs_torque"):
         assert ours[key] == pytest.approx(reference[key], rel=0.10), key
