@@ -389,11 +389,7 @@ def plant_block(plant_modes: int, h: float, youngs_modulus: float | None = None,
         else _link(plant_modes)
     a, b = link.linear_system()
     ad, bd = zoh(a, b, h)
-    n = link.n_coordinates
-    c = np.zeros((4, 2 * n))
-    for row, col in enumerate((0, 1, n, n + 1)):
-        c[row, col] = 1.0
-    block = Block(ad, bd[:, None], c, np.zeros((4, 1)), ("tau",),
+    block = Block(ad, bd[:, None], link.design_states(), np.zeros((4, 1)), ("tau",),
                   ("theta", "q1", "theta_dot", "q1_dot"))
     for matrix in (block.a, block.b, block.c, block.d):
         matrix.flags.writeable = False  # shared by every caller (cached)

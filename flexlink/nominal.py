@@ -295,10 +295,7 @@ def lag_correction(h: float, gain: np.ndarray, design: DesignModel | None = None
     link = LinkModel(plant or LinkParameters(n_modes=2))
     a, b = link.linear_system()
     plant_a, plant_b = zoh(a, b, h)
-    n = link.n_coordinates
-    out = np.zeros((4, 2 * n))
-    for row, col in enumerate((0, 1, n, n + 1)):
-        out[row, col] = 1.0
+    out = link.design_states()
     ad, bd = zoh(*linearise(design), h)
     gain = np.asarray(gain, dtype=float)
     below = float(link.free_hub_frequencies()[0])

@@ -365,6 +365,15 @@ class LinkModel:
         b[n:] = m_inv[:, 0]
         return a, b
 
+    def design_states(self) -> np.ndarray:
+        """The rows that pick the design model's ``theta, q1, theta_dot, q1_dot`` out of
+        this model's state ``[theta, q_1 .. q_N, theta_dot, q_1dot .. q_Ndot]``."""
+        n = self.n_coordinates
+        pick = np.zeros((4, 2 * n))
+        for row, col in enumerate((0, 1, n, n + 1)):
+            pick[row, col] = 1.0
+        return pick
+
     def clamped_frequencies(self) -> np.ndarray:
         """Natural frequencies [Hz] with the hub clamped (theta fixed), payload on."""
         eig = np.linalg.eigvals(np.linalg.solve(self.modal_mass, self.stiffness))

@@ -120,24 +120,29 @@ def controller(model: str) -> None:
                       "torque_lead": np.zeros(len(t))}, outputs)
 
 
-def observer_run(signals: dict) -> None:
+def _write_observer_run(model: str, signals: dict, rows: list) -> None:
+    """An observer's reference: its inputs without time stamps (-1: taken as of the
+    observer's time; the estimates are for it) and ``rows`` of the four estimates and the
+    innovation."""
     t = times()
+    rows = np.array(rows)
+    write_run(model, {"theta": signals["theta"], "tau": signals["tau"],
+                      "theta_time": np.full(len(t), -1.0), "tau_time": np.full(len(t), -1.0),
+                      "torque_lead": np.zeros(len(t))},
+              {**dict(zip(OBSERVER_OUTPUTS[:4], rows.T[:4], strict=True)), "estimate_time": t,
+               "innovation": rows.T[4]})
+
+
+def observer_run(signals: dict) -> None:
     theta, tau = signals["theta"], signals["tau"]
     est = observer.Luenberger(observer.DEFAULT_POLES, (0.1, 0.004, 0.2, 0.5), STEP,
                               startup_time=observer.STARTUP_TIME)
     rows = [[*est.correct(float(theta[0])), est.innovation]]
-    for k in range(len(t) - 1):
+    for k in range(len(theta) - 1):
         est.correct(float(theta[k]))          # u(t_k) set: corrected at once
         est.predict(float(tau[k]), STEP)       # doStep: predict ...
         rows.append([*est.correct(float(theta[k])), est.innovation])  # ... theta_k held
-    rows = np.array(rows)
-    # no time stamp on theta (-1): taken as of the observer's time; the estimates are for it
-    write_run("FlexlinkObserver", {"theta": theta, "tau": tau,
-                                   "theta_time": np.full(len(t), -1.0),
-                                   "tau_time": np.full(len(t), -1.0),
-                                   "torque_lead": np.zeros(len(t))},
-              {**dict(zip(OBSERVER_OUTPUTS[:4], rows.T[:4], strict=True)), "estimate_time": t,
-               "innovation": rows.T[4]})
+    _write_observer_run("FlexlinkObserver", signals, rows)
 
 
 def kalman_observer_run(signals: dict) -> None:
@@ -145,8 +150,8 @@ def kalman_observer_run(signals: dict) -> None:
     floor^2 = 1e-10, both process noises 9e-6, the time-varying filter from P0 =
     diag(0.1, 0.01, 0.01, 1, 1, 1)^2 at the samples before 0.02 s, the steady-state gain
     from then on; prior (0.1, 0.004, 0, 0.2, 0.5, 0). Input and convention as the
-    observer's."""
-    t = times()
+    observer's: at each sample the prior is corrected with the theta held (the one set
+    at the sample before, then the new one), and the corrected estimate predicted."""
     theta, tau = signals["theta"], signals["tau"]
     r, h = 1e-5 ** 2, STEP
     ad, bd, qd, steady = observer.kalman_design(2, r, 9e-6, 9e-6, h)
@@ -155,26 +160,14 @@ def kalman_observer_run(signals: dict) -> None:
     gains = observer.time_varying_gains(ad, qd, r, p0, startup)
     published = [0, 1, 3, 4]
     prior = np.array([0.1, 0.004, 0.0, 0.2, 0.5, 0.0])
-
-    def corrected(k: int, measured: float):
+    rows = []
+    for k in range(len(theta)):
         gain = gains[k] if k < startup else steady
-        innovation = measured - prior[0]
-        return [*(prior + gain * innovation)[published], innovation], prior + gain * innovation
-
-    row, estimate = corrected(0, float(theta[0]))
-    rows = [row]
-    for k in range(len(t) - 1):
-        _, estimate = corrected(k, float(theta[k]))       # u(t_k) set: corrected at once
-        prior = ad @ estimate + bd * float(tau[k])         # doStep: predict ...
-        row, _ = corrected(k + 1, float(theta[k]))         # ... theta_k held
-        rows.append(row)
-    rows = np.array(rows)
-    write_run("FlexlinkKalmanObserver", {"theta": theta, "tau": tau,
-                                         "theta_time": np.full(len(t), -1.0),
-                                         "tau_time": np.full(len(t), -1.0),
-                                         "torque_lead": np.zeros(len(t))},
-              {**dict(zip(OBSERVER_OUTPUTS[:4], rows.T[:4], strict=True)), "estimate_time": t,
-               "innovation": rows.T[4]})
+        held = float(theta[max(k - 1, 0)])  # doStep reached t_k with theta_(k-1) held
+        rows.append([*(prior + gain * (held - prior[0]))[published], held - prior[0]])
+        if k + 1 < len(theta):  # u(t_k) set: corrected, then predicted over the step
+            prior = ad @ (prior + gain * (float(theta[k]) - prior[0])) + bd * float(tau[k])
+    _write_observer_run("FlexlinkKalmanObserver", signals, rows)
 
 
 def encoder_run(signals: dict) -> None:
