@@ -220,8 +220,9 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
     binds the observer's Luenberger poles), a Kalman observer's measurement model
     from the encoder's parameters (:func:`sensor_measurement_model`) and, for a
     controller on the estimates, no lag correction (``lag_correction = false``, with a set
-    for a master other than Gauss-Seidel: on a lagging master it would feed the estimates' quantisation back, 7.5-9.1 N m rms
-    torque at rest against 0.28 on Gauss-Seidel, CSMC, 12-bit encoder, 1 ms).
+    for a master other than Gauss-Seidel: on a lagging master it would feed the
+    estimates' quantisation back, 7.5-9.1 N m rms torque at rest against 0.28 on
+    Gauss-Seidel, CSMC, 12-bit encoder, 1 ms).
 
     Parameters already given in ``spec`` win over the set (a user's explicit choice),
     and an observer given Luenberger poles (by a design or the user) keeps the
