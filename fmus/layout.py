@@ -78,6 +78,12 @@ class Layout:
                if v.type not in TYPES or v.causality not in CAUSALITIES]
         if odd:
             raise TypeError(f"{cls.__name__}.VARIABLES: unknown type or causality of {odd}")
+        # fmi2Set* writes inputs and parameters into the instance's __dict__ (typed_access)
+        computed = sorted(v.name for v in variables if v.causality in ("input", "parameter")
+                          and hasattr(getattr(cls, v.name, None), "__set__"))
+        if computed:
+            raise TypeError(f"{cls.__name__}: inputs and parameters must be plain attributes, "
+                            f"not descriptors: {computed}")
         self.model = cls.__name__
         #: how the standard spells its calls and its types (in messages): FMI 2.0's
         #: fmi2GetReal is FMI 3.0's fmi3GetFloat64

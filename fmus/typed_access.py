@@ -58,9 +58,8 @@ def setter_of(type_name: str, convert: Callable) -> Callable:
             changed = plan.names
             if len(changed) == 1:  # most lists are one input (a zip costs more than the set)
                 setattr(self, changed[0], convert(values[0]))
-            else:
-                for name, value in zip(changed, values):  # noqa: B905 - lengths equal (checked)
-                    setattr(self, name, convert(value))
+            else:  # plain attributes (no slave defines __setattr__): one update, no loop
+                self.__dict__.update(zip(changed, map(convert, values)))  # noqa: B905 - equal
             feedthrough = plan.feedthrough
         else:  # a list not met yet (or parameters after initialization): check each
             names, settable = self._layout.of_type[type_name], self._settable

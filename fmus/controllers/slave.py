@@ -214,6 +214,8 @@ class _ControllerSlave(TableSlave):
     #: The sample of ``_evaluation`` when it is the law at a prediction (which the
     #: inputs of the sample do not change).
     _predicted_at: float = math.nan
+    #: ``(x, tau, h)`` of the ``predict_steps`` prediction a stamped step left to make.
+    _pending_prediction: tuple | None = None
 
     def _smc_parameters(self) -> SmcParameters:
         return SmcParameters(
@@ -254,9 +256,12 @@ class _ControllerSlave(TableSlave):
 
     def refresh_outputs(self) -> None:
         if self.state_time >= 0.0:
-            self._refresh_stamped()
+            if self._made_at != self.time:  # once per sample (see _refresh_stamped)
+                self._refresh_stamped()
             return
         core = self.core
+        if self._pending_prediction is not None:
+            self._settle_prediction()
         state = core.predicted
         if state is None:
             # Direct feedthrough: the outputs at t_k follow the inputs set at t_k.
@@ -278,20 +283,19 @@ class _ControllerSlave(TableSlave):
         torques held over those steps (:meth:`SlidingModeCore.state_after`). Inputs
         from a later time (a master that passes outputs on before this FMU steps) are
         the next sample's: the torque at ``t_k`` stays."""
-        t = self.time
-        if self._made_at == t:
-            return
-        self._made_at = t
-        x = self._inputs()
+        t = self._made_at = self.time
+        x = (self.theta, self.q1, self.theta_dot, self.q1_dot)
         h = self._step
         effect = t  # when the plant starts to hold the torque made now
         start = self.state_time
-        if h > 0.0 and (start != t or self.torque_lead):  # on time: nothing to bring forward
-            lead = self.torque_lead
+        lead = self.torque_lead
+        if h > 0.0 and (start != t or lead):  # on time: nothing to bring forward
             lead = max(-_MAX_LAG, min(_MAX_LAG, round(lead / h))) if lead else 0
             effect = t - lead * h if lead else t
             lag = round((effect - start) / h)
-            if lag > 0:
+            if lag == 1:  # a Jacobi master's lag: one torque, no list to build
+                x = self.core.state_after(x, (self._torque_at(start + lead * h, h),), h)
+            elif lag > 0:
                 x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)
                                               for i in range(min(lag, _MAX_LAG))], h)
         # the law at the state and the time the torque meets (switch-on, reference)
@@ -316,9 +320,37 @@ class _ControllerSlave(TableSlave):
         # Outputs at t_k + h (new Phi, w) are computed when next needed.
         if self.state_time >= 0.0:
             self._step = step_size
-            self.core.advance(self._law_time, step_size, self._law_state, self._evaluation)
+            self._advance_stamped(step_size)
             return
+        if self._pending_prediction is not None:
+            self._settle_prediction()
         self.core.advance(current_time, step_size, self._inputs(), self._evaluation)
+
+    def _advance_stamped(self, h: float) -> None:
+        """The core's step from the law made by :meth:`_refresh_stamped`.
+
+        With ``predict_steps = 1`` the core also predicts the state one step ahead,
+        which the law at stamped inputs never uses once the core latched its start
+        (``theta_start``, ``s0``, which take it): that prediction is then left to
+        :meth:`_settle_prediction`, made only if the inputs stop being stamped."""
+        core = self.core
+        predictor = core.predictor
+        if predictor is None or core.theta_start is None or core.s0 is None:
+            core.advance(self._law_time, h, self._law_state, self._evaluation)
+            return
+        core.predictor = None
+        try:
+            out = core.advance(self._law_time, h, self._law_state, self._evaluation)
+        finally:
+            core.predictor = predictor
+        self._pending_prediction = (self._law_state, out.tau, h)
+
+    def _settle_prediction(self) -> None:
+        """Make the prediction :meth:`_advance_stamped` left (the same arguments, the same
+        state as the core's own step would have made)."""
+        x, tau, h = self._pending_prediction
+        self._pending_prediction = None
+        self.core.predicted = self.core.predictor.predict(x, tau, h)
 
 
 class FlexlinkCsmc(_ControllerSlave):

@@ -365,9 +365,9 @@ class FlexlinkObserver(TableSlave):
         core = self.core
         self._step = step_size
         if self._timeline is not None and self.theta_time >= 0.0:
+            end = current_time + step_size
             self._timeline.predict(self._torque_held(current_time, step_size), step_size,
-                                   self._in_startup(current_time + step_size),
-                                   current_time + step_size)
+                                   end < self.startup_time - _TIME_TOL, end)  # _in_startup
         elif isinstance(core, (LuenbergerCore, KalmanCore)):  # checked once corrected
             core.predict(self.tau, step_size, self._in_startup(current_time + step_size))
         else:

@@ -117,7 +117,8 @@ class MeasurementTimeline:
         core = self.core
         if not self.corrected:
             core.estimate = core.prior
-        self._steps.append((self.time, self._state(), tau, h, startup))
+        time = self.time
+        self._steps.append((time, self._get(core), tau, h, startup))  # _state(), inlined
         core.predict(tau, h, startup)
-        self.time = self.time + h if end is None else float(end)
+        self.time = time + h if end is None else float(end)
         self.corrected = False

@@ -125,8 +125,9 @@ class FlexlinkPlant(TableSlave):
 
     def step(self, current_time: float, step_size: float) -> None:
         # whole steps: two masters' sums of the same steps differ in the last digits
-        self._lead = (round((self.tau_time - current_time) / step_size) * step_size
-                      if self.tau_time >= 0.0 else 0.0)
+        stamp = self.tau_time
+        self._lead = (round((stamp - current_time) / step_size) * step_size
+                      if stamp >= 0.0 else 0.0)
         self.core.step(self.tau, step_size)
 
     @property
