@@ -104,7 +104,7 @@ class Port:
             return _nothing
         write, view = self.participant.writer([name for name, _, _ in entries])
         columns = [column for _, column, _ in entries]
-        # The cheapest copy for the shape of the columns (one, two, a run, any): a
+        # The cheapest copy for the shape of the columns (one, two, a run, a few, any): a
         # per-step ``np.take`` through numpy's wrapper costs ten times a scalar copy.
         if len(columns) == 1:
             column = columns[0]
@@ -125,6 +125,13 @@ class Port:
             def set_from(row: np.ndarray) -> None:
                 view[:] = row[run]
                 write()
+        elif len(columns) <= _SCALAR_COPIES:  # a few scattered (values and their stamps)
+            pairs = list(enumerate(columns))
+
+            def set_from(row: np.ndarray) -> None:
+                for into, column in pairs:
+                    view[into] = row[column]
+                write()
         else:
             runs = _runs(columns)
             if len(runs) <= 3:  # a few runs (the states and their stamp): slices
@@ -140,6 +147,11 @@ class Port:
                     write()
 
         return set_from
+
+
+#: Up to this many scattered columns a writer copies them one by one: for five (an
+#: observer's measurement, torque and their stamps) half the cost of ``ndarray.take``.
+_SCALAR_COPIES = 8
 
 
 def _nothing(_row: np.ndarray) -> None:

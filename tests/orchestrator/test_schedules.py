@@ -133,9 +133,12 @@ class _Inputs:
         return (lambda: self.seen.append(view.tolist())), view
 
 
-# one, two, a run, a few runs (slices), many runs (take)
+# one, two, a run, a few scattered (scalar copies), more in a few runs (slices), more in
+# many runs (take)
 @pytest.mark.parametrize("columns", [[3], [4, 1], [2, 3, 4], [5, 0, 3], [1, 2, 4],
-                                     [0, 1, 2, 3, 4, 11], [0, 10, 11], [5, 0, 3, 1, 9]])
+                                     [0, 1, 2, 3, 4, 11], [0, 10, 11], [5, 0, 3, 1, 9],
+                                     [0, 1, 2, 3, 4, 6, 7, 8, 10],
+                                     [11, 0, 9, 2, 7, 4, 5, 1, 3]])
 def test_a_writer_sets_the_inputs_from_their_columns_of_the_row(columns):
     participant = _Inputs()
     port = Port(participant, [], slice(0, 0), [], 0)

@@ -118,6 +118,38 @@ def test_predicting_controller_outputs_the_law_one_step_ahead(controller):
         assert abs(outputs["tau"]) > 1.0
 
 
+def test_stamped_then_unstamped_predicting_controller_is_the_core_driven_alike(controller):
+    """predict_steps = 1 with the states a step late by their stamp (a Jacobi master), past
+    the switch-on, then the stamp left negative: every torque is the core's driven by hand,
+    to the last bit. The stamped law is at the state brought a step forward with the torque
+    held over it; once unstamped, at the core's own one-step prediction from the last
+    stamped step (which the FMU makes only then)."""
+    name, fmu = controller
+    core = (SlidingModeCore(SmcParameters(), predict_steps=1) if name == "csmc"
+            else _fsmc_core(predict_steps=1))
+    h = 1e-3
+    x = (0.2, 1e-3, 0.6, -0.01)
+    tau_before = 0.0
+    with instance(fmu, "switch", predict_steps=1) as inst:
+        for k in range(45):
+            t = k * h
+            stamped = k < 35
+            inst.set(**dict(zip(STATES, x, strict=True)),
+                     state_time=(t - h if k else t) if stamped else -1.0)
+            tau = inst.get("tau")[0]
+            if stamped:
+                law = core.state_after(x, [tau_before], h) if k else x
+                out = core.evaluate(t, law)
+            else:
+                law, out = x, core.output(t, x)  # the law at core.predicted
+            assert tau == out.tau, k
+            inst.slave.doStep(t, h)
+            core.advance(t, h, law, out)
+            tau_before = tau
+            x = tuple(v + 1e-3 * (i + 1) for i, v in enumerate(x))
+        assert abs(tau) > 1.0
+
+
 def _fsmc_core(predict_steps: int = 0) -> SlidingModeCore:
     from flexlink.fmus.controllers.fuzzy import default_alpha_fis, default_eta_fis
 
