@@ -10,7 +10,9 @@ Two figures per command:
 - the loop per communication step: ``loop_time`` of the run's ``summary.json`` over
   its steps (start-up excluded); for libcosim the time of ``simulate_until`` after
   its first step (which initializes the FMUs), over the steps it ran;
-- the whole process (start-up, FMU loading and results included).
+- the whole process (start-up, FMU loading and results included): its wall time, and
+  its CPU time (user and system, with the results writer it waits for), which a
+  machine shared with other work moves less.
 
 With ``--baseline-dir DIR`` (a checkout of another commit, with its own virtual
 environment in ``DIR/.venv``, or ``--baseline-python``) every command also runs with
@@ -68,23 +70,31 @@ class Side:
     python: str
     env: dict
     scratch: Path
-    #: per command: µs per step and whole-process seconds, one per round
+    #: per command, one per round: µs per step, whole-process wall and CPU seconds
     per_step: dict[str, list[float]] = field(default_factory=dict)
     wall: dict[str, list[float]] = field(default_factory=dict)
+    cpu: dict[str, list[float]] = field(default_factory=dict)
     commands: dict[str, list[str]] = field(default_factory=dict)
 
     def flexlink(self, *args: str) -> list[str]:
         return [self.python, "-m", "flexlink", *args]
 
-    def run(self, command: list[str]) -> tuple[float, str]:
-        start = time.perf_counter()
-        proc = subprocess.run(command, capture_output=True, text=True, env=self.env,
-                              cwd=self.scratch)
-        wall = time.perf_counter() - start
-        if proc.returncode != 0:
-            raise SystemExit(f"{self.label}: {shlex.join(command)} failed "
-                             f"({proc.returncode}):\n{proc.stderr[-2000:]}")
-        return wall, proc.stdout
+    def run(self, command: list[str]) -> tuple[float, float, str]:
+        """Run ``command``: its wall time, its CPU time (user + system, with the processes
+        it waited for: the results writer) and what it printed."""
+        with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+            start = time.perf_counter()
+            proc = subprocess.Popen(command, stdout=out, stderr=err, env=self.env,
+                                    cwd=self.scratch)
+            _, status, usage = os.wait4(proc.pid, 0)
+            wall = time.perf_counter() - start
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            out.seek(0)
+            err.seek(0)
+            if proc.returncode != 0:
+                raise SystemExit(f"{self.label}: {shlex.join(command)} failed "
+                                 f"({proc.returncode}):\n{err.read()[-2000:]}")
+            return wall, usage.ru_utime + usage.ru_stime, out.read()
 
 
 def _label(checkout: Path) -> str:
@@ -104,7 +114,7 @@ def _side(label: str, python: str, cache: Path, scratch: Path) -> Side:
 def _prepare(side: Side, step: float, stop: float, extra: list[str]) -> None:
     """Build the FMUs (cached), export the SSP, and make the side's commands."""
     steps = ["--step", str(step), "--stop", str(stop)]
-    _, helptext = side.run(side.flexlink("cosim", "run", "--help"))
+    *_, helptext = side.run(side.flexlink("cosim", "run", "--help"))
     out = str(side.scratch / "run")
     for name in SCHEDULES:
         if name in helptext:
@@ -120,11 +130,11 @@ def _prepare(side: Side, step: float, stop: float, extra: list[str]) -> None:
                                str(step), str(stop)]
     for name, command in side.commands.items():  # warm: the FMU builds, the byte-code
         side.run(command)
-        side.per_step[name], side.wall[name] = [], []
+        side.per_step[name], side.wall[name], side.cpu[name] = [], [], []
 
 
 def _round(side: Side, name: str, steps: int) -> None:
-    wall, stdout = side.run(side.commands[name])
+    wall, cpu, stdout = side.run(side.commands[name])
     if name == LIBCOSIM:
         figures = json.loads(stdout.strip().splitlines()[-1])
         per_step = figures["loop_time"] / figures["steps"]
@@ -136,6 +146,7 @@ def _round(side: Side, name: str, steps: int) -> None:
         per_step = summary["loop_time"] / steps
     side.per_step[name].append(per_step * 1e6)
     side.wall[name].append(wall)
+    side.cpu[name].append(cpu)
 
 
 def _paired(a: list[float], b: list[float]) -> str:
@@ -148,31 +159,30 @@ def _report(this: Side, base: Side | None, repeats: int, steps: int) -> None:
     med = statistics.median
     print(f"default job, {steps} steps; medians of {repeats} interleaved rounds, whole "
           "processes (byte-code written, as installed)")
-    if base is None:
-        print(f"  {'master':16s} {'us/step':>8s} {'process s':>10s}")
-        for name in this.commands:
-            print(f"  {name:16s} {med(this.per_step[name]):8.1f} {med(this.wall[name]):10.3f}")
-    else:
+    if base is not None:
         print(f"  this: {this.label}\n  baseline: {base.label}")
-        print(f"  {'master':16s} {'us/step':>8s} {'baseline':>8s} {'ratio':>6s} "
-              f"{'paired (range)':>16s}   {'process s':>9s} {'baseline':>8s} {'ratio':>6s} "
-              f"{'paired (range)':>16s}")
+    figures = (("loop, us per step", "per_step", "8.1f"),
+               ("whole process, wall s", "wall", "8.3f"),
+               ("whole process, CPU s (user + system)", "cpu", "8.3f"))
+    for title, attribute, form in figures:
+        print(f"  {title}")
+        mine = getattr(this, attribute)
+        theirs = getattr(base, attribute) if base is not None else {}
         for name in this.commands:
-            if name not in base.commands:
-                print(f"  {name:16s} {med(this.per_step[name]):8.1f} {'-':>8s}"
-                      f"{'':25s}    {med(this.wall[name]):9.3f}   (not in the baseline)")
-                continue
-            a, b = this.per_step[name], base.per_step[name]
-            wa, wb = this.wall[name], base.wall[name]
-            print(f"  {name:16s} {med(a):8.1f} {med(b):8.1f} {med(a) / med(b):6.2f} "
-                  f"{_paired(a, b):>16s}   {med(wa):9.3f} {med(wb):8.3f} "
-                  f"{med(wa) / med(wb):6.2f} {_paired(wa, wb):>16s}")
+            line = f"    {name:16s} {med(mine[name]):{form}}"
+            if name in theirs:
+                line += (f"  baseline {med(theirs[name]):{form}}  ratio "
+                         f"{med(mine[name]) / med(theirs[name]):4.2f}  paired "
+                         f"{_paired(mine[name], theirs[name])}")
+            elif base is not None:
+                line += "  (not in the baseline)"
+            print(line)
     for side in (this,) if base is None else (this, base):
         if "jacobi" in side.commands and LIBCOSIM in side.commands:
-            print(f"  {side.label}: flexlink's Jacobi / libcosim per step "
-                  f"{_paired(side.per_step['jacobi'], side.per_step[LIBCOSIM])}, "
-                  f"whole process {_paired(side.wall['jacobi'], side.wall[LIBCOSIM])} "
-                  "(paired)")
+            print(f"  {side.label}: flexlink's Jacobi / libcosim, paired: per step "
+                  f"{_paired(side.per_step['jacobi'], side.per_step[LIBCOSIM])}, whole "
+                  f"process wall {_paired(side.wall['jacobi'], side.wall[LIBCOSIM])}, CPU "
+                  f"{_paired(side.cpu['jacobi'], side.cpu[LIBCOSIM])}")
 
 
 def main(argv: list[str] | None = None) -> None:
