@@ -75,7 +75,7 @@ def _statuses(report) -> dict[str, str]:
     return {r.name: r.status for r in report["checks"]}
 
 
-def test_check_passes_on_our_five_fmus(all_fmus, fmu_cache, reference_dir, monkeypatch):
+def test_check_passes_on_our_six_fmus(all_fmus, fmu_cache, reference_dir, monkeypatch):
     monkeypatch.setenv("FLEXLINK_CACHE", str(fmu_cache))  # the default FMUs: built already
     result = CliRunner().invoke(main, ["fmus", "check", "--json", "--ref-dir",
                                        str(reference_dir)])
@@ -83,7 +83,7 @@ def test_check_passes_on_our_five_fmus(all_fmus, fmu_cache, reference_dir, monke
     data = json.loads(result.output)
     assert data["passed"] is True
     assert [f["fmu"] for f in data["fmus"]] == ["plant", "csmc", "fsmc", "observer",
-                                                 "encoder"]
+                                                 "kalman_observer", "encoder"]
     for fmu in data["fmus"]:
         checks = {c["name"]: c for c in fmu["checks"]}
         assert set(checks) == _ALL
@@ -202,7 +202,8 @@ def _statuses_named(data: dict) -> dict[str, str]:
 def test_unknown_fmu_argument_is_a_usage_error():
     result = CliRunner().invoke(main, ["fmus", "check", "no-such-fmu"])
     assert result.exit_code == 2
-    assert "neither an .fmu file nor one of csmc, encoder, fsmc, observer, plant" in result.output
+    assert ("neither an .fmu file nor one of csmc, encoder, fsmc, kalman_observer, observer, "
+            "plant") in result.output
 
 
 def test_a_check_leaves_nothing_in_the_temp_dir(fmu_cache, tmp_path):

@@ -451,10 +451,14 @@ class SlidingModeCore:
             p = self.params
             gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping,
                             p.hub_damping)
-            key = (h, tuple(gain.tolist()), self.design.link.params)
+            # designed for the step to 12 digits: a master that counts time in integer
+            # nanoseconds (libcosim) hands 1 ms as 0.0010000000000000002 s, and the
+            # design's iteration moves g by up to 4e-6 for that last bit
+            step = float(f"{h:.12g}")
+            key = (step, tuple(gain.tolist()), self.design.link.params)
             g = _LAG_GAINS.get(key)
             if g is None:
-                g = _LAG_GAINS[key] = lag_correction(h, gain, self.design).gain
+                g = _LAG_GAINS[key] = lag_correction(step, gain, self.design).gain
             ad, bd = ZohPredictor(self.design).matrices(h)
             found = self._lag_gains[h] = (tuple(g.tolist()), tuple((g @ ad).tolist()),
                                           float(g @ bd))

@@ -232,7 +232,7 @@ def test_each_fmi3_fmu_is_valid_for_fmpy(fmi3_fmus, key):
 def _inputs(key: str, t: np.ndarray) -> dict[str, np.ndarray]:
     if key == "plant":
         return {"tau": np.array([paper_like_torque(x) for x in t])}
-    if key == "observer":
+    if key in ("observer", "kalman_observer"):
         return {"tau": 2.0 * np.sin(5 * t), "theta": 0.1 * (1 - np.cos(5 * t))}
     if key == "encoder":
         return {"theta": 0.2 * np.sin(5 * t)}

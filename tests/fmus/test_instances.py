@@ -48,6 +48,11 @@ CASES = {
                  ({"theta_hat_start": 0.0, "flex_pole_re": -200.0},
                   lambda t: [-0.05 * math.sin(8 * t), -1.0 * math.cos(3 * t),
                              max(t - STEP, 0.0), t + STEP, 0.0])),
+    "kalman_observer": (({}, lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), t,
+                                        t, 0.0]),
+                        ({"theta_hat_start": 0.0, "model_modes": 1},
+                         lambda t: [-0.05 * math.sin(8 * t), -1.0 * math.cos(3 * t),
+                                    max(t - STEP, 0.0), t + STEP, 0.0])),
     # B's hidden state is the noise's sample index and the delayed acquisition
     "encoder": (({}, lambda t: [1.2 * math.sin(3 * t), t]),
                 ({"counts_per_revolution": 1024, "noise_std": 1e-3, "seed": 9, "delay_steps": 1},

@@ -178,7 +178,7 @@ def _inputs_of(key: str):
     if key == "plant":
         return lambda t: [paper_like_torque(t), t]
     # the time stamps one step late: the hidden state holds the compensation too
-    if key == "observer":
+    if key in ("observer", "kalman_observer"):
         return lambda t: [0.1 * (1 - math.cos(5 * t)), 2.0 * math.sin(5 * t), max(t - STEP, 0),
                           t + STEP, 0.0]
     if key == "encoder":
@@ -191,6 +191,7 @@ def _inputs_of(key: str):
 OTHER = {"plant": {"n_modes": 1, "payload_mass": 2.0, "theta_start": 0.3},
          "csmc": {"theta_d": 1.0, "eta": 3.0}, "fsmc": {"theta_d": 1.2, "v2_enabled": True},
          "observer": {"theta_hat_start": 0.0, "flex_pole_re": -200.0},
+         "kalman_observer": {"theta_hat_start": 0.0, "process_noise_hub": 1e-4},
          "encoder": {"counts_per_revolution": 64, "noise_std": 1e-3, "seed": 5}}
 N = 60
 

@@ -53,7 +53,8 @@ def test_every_inconsistency_is_listed_once(tables):
         "plant.centrifugal_stiffening = 1: plant declares it Boolean, got int",
         "plant.payload_mass = True: plant declares it Real, got bool",
         "ctl.eta = 'big': csmc declares it Real, got str",
-        "instances.ghost.fmu = 'lqr': unknown FMU; allowed: csmc, encoder, fsmc, observer, plant",
+        "instances.ghost.fmu = 'lqr': unknown FMU; allowed: csmc, encoder, fsmc, "
+        "kalman_observer, observer, plant",
         "ctl.theta is driven twice: by plant.theta and by plant.q1",
         "connection plant.tau -> ctl.q1: the source is 'input', must be an output",
         "connection ctl.tau -> plant.theta: the target is 'output', must be an input",
@@ -138,7 +139,8 @@ def test_checks_go_on_past_an_unknown_fmu_and_a_valid_boolean_passes(tables):
     with pytest.raises(ConfigError) as err:
         check_system(spec, tables)
     assert err.value.problems == [
-        "instances.ghost.fmu = 'lqr': unknown FMU; allowed: csmc, encoder, fsmc, observer, plant",
+        "instances.ghost.fmu = 'lqr': unknown FMU; allowed: csmc, encoder, fsmc, "
+        "kalman_observer, observer, plant",
         "plant.theta_start = 'x': plant declares it Real, got str",
         "connection plant.q1 -> ctl.nothing: ctl has no variable 'nothing'",
     ]
