@@ -562,9 +562,10 @@ def _add_matrix_exponentials(spec: FmuSpec, vendored: Path) -> None:
     """Ship the matrix exponentials of the FMU's default runs (no scipy at start-up).
 
     Runs the slave (from the sources) for one step of its default experiment at
-    its default parameters (and :data:`_EXPONENTIAL_RUNS`), records what it
-    exponentiates with scipy, and writes the table of
-    :mod:`flexlink.fmus.matrix_exponential` into the vendored package.
+    its default parameters (and :data:`_EXPONENTIAL_RUNS`), and its
+    ``exponentials_later(step)`` if it has one, records what it exponentiates with
+    scipy, and writes the table of :mod:`flexlink.fmus.matrix_exponential` into the
+    vendored package.
     """
     from . import matrix_exponential
 
@@ -584,6 +585,9 @@ def _add_matrix_exponentials(spec: FmuSpec, vendored: Path) -> None:
             if not ok:
                 messages = "; ".join(m.msg for m in slave.log_queue)
                 raise RuntimeError(f"{spec.model_identifier} {parameters}: {messages}")
+            # what a run exponentiates later than its first step (the controllers' lag
+            # correction, designed when a master first hands the inputs a step late)
+            getattr(slave, "exponentials_later", lambda step: None)(step)
     if record:
         (vendored / "fmus" / matrix_exponential.TABLE_NAME).write_bytes(
             matrix_exponential.table_bytes(record))

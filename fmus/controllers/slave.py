@@ -223,6 +223,11 @@ class _ControllerSlave(TableSlave):
     #: ``(x, tau, h)`` of the ``predict_steps`` prediction a stamped step left to make.
     _pending_prediction: tuple | None = None
 
+    def exponentials_later(self, step: float) -> None:
+        """The lag correction's design at ``step`` (build time: its matrix exponentials
+        are shipped, so a run on a lagging master imports no scipy)."""
+        self.core.lag_gain(step)
+
     def _smc_parameters(self) -> SmcParameters:
         return SmcParameters(
             theta_d=float(self.theta_d), lam=float(getattr(self, "lambda")),
