@@ -224,9 +224,10 @@ class _ControllerSlave(TableSlave):
     _pending_prediction: tuple | None = None
 
     def exponentials_later(self, step: float) -> None:
-        """The lag correction's design at ``step`` (build time: its matrix exponentials
-        are shipped, so a run on a lagging master imports no scipy)."""
-        self.core.lag_gain(step)
+        """The lag correction's design at ``step``, made anew (build time: its matrix
+        exponentials are shipped, so a run on a lagging master imports no scipy)."""
+        self.core.design_lag_gain(step)  # past the process's cache of designs
+        self.core.lag_gain(step)  # and its predictor's matrices
 
     def _smc_parameters(self) -> SmcParameters:
         return SmcParameters(

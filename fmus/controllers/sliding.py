@@ -448,21 +448,29 @@ class SlidingModeCore:
         once per law, design model and step in the process."""
         found = self._lag_gains.get(h)
         if found is None:
-            p = self.params
-            gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping,
-                            p.hub_damping)
-            # designed for the step to 12 digits: a master that counts time in integer
-            # nanoseconds (libcosim) hands 1 ms as 0.0010000000000000002 s, and the
-            # design's iteration moves g by up to 4e-6 for that last bit
-            step = float(f"{h:.12g}")
-            key = (step, tuple(gain.tolist()), self.design.link.params)
+            key = self._lag_key(h)
             g = _LAG_GAINS.get(key)
             if g is None:
-                g = _LAG_GAINS[key] = lag_correction(step, gain, self.design).gain
+                g = _LAG_GAINS[key] = self.design_lag_gain(h)
             ad, bd = ZohPredictor(self.design).matrices(h)
             found = self._lag_gains[h] = (tuple(g.tolist()), tuple((g @ ad).tolist()),
                                           float(g @ bd))
         return found
+
+    def _lag_key(self, h: float) -> tuple:
+        p = self.params
+        gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping, p.hub_damping)
+        # designed for the step to 12 digits: a master that counts time in integer
+        # nanoseconds (libcosim) hands 1 ms as 0.0010000000000000002 s, and the
+        # design's iteration moves g by up to 4e-6 for that last bit
+        return (float(f"{h:.12g}"), tuple(gain.tolist()), self.design.link.params)
+
+    def design_lag_gain(self, h: float):
+        """:func:`flexlink.nominal.lag_correction`'s ``g`` (a numpy array) for this law at
+        the step ``h`` (to 12 digits), designed now (:meth:`lag_gain` keeps it for the
+        process)."""
+        step, gain, _ = self._lag_key(h)
+        return lag_correction(step, gain, self.design).gain
 
     def lag_torque(self, t: float, x, previous, tau_previous: float, h: float) -> float:
         """The torque added to the law taken one step late, at sample time ``t``.

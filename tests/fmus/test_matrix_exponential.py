@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -63,3 +66,26 @@ def test_plant_step_matrices_are_recorded_once_per_step_length():
         stepper.matrices(0.5e-3)  # the same internal step: the cache key differs, not the matrices
     # exp of the augmented matrices for h/2 (order 1) and h (order 3)
     assert sorted(len(v[0]) for v in record.values()) == [12, 24]
+
+
+@pytest.mark.parametrize("schedule", ["gauss-seidel", "jacobi"])
+def test_the_default_loop_imports_no_scipy_on_either_schedule(all_fmus, schedule):
+    """The exponentials a run needs at the default step are shipped: on a Jacobi master
+    too, where the controller designs its lag correction at the first late input (a
+    fresh process: scipy.linalg is not imported by the end of a 0.1 s run)."""
+    script = f"""
+import sys
+from pathlib import Path
+from flexlink.orchestrator.master import CoSimulation
+from flexlink.orchestrator.schedules import schedule_named
+from flexlink.orchestrator.system import preset
+fmus = {{k: Path(p) for k, p in {dict((k, str(v)) for k, v in all_fmus.items())!r}.items()}}
+result = CoSimulation(preset("fsmc", "observer", 2, stop=0.1), fmus,
+                      schedule=schedule_named({schedule!r})).run()
+assert result.complete, result.error
+print("scipy.linalg" in sys.modules)
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "False"
