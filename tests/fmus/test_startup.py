@@ -110,7 +110,7 @@ def _table_entries(data: bytes):
         yield np.frombuffer(key[4:], dtype=np.float64).reshape(n, n), value
 
 
-@pytest.mark.parametrize("key", ["plant", "observer", "csmc", "fsmc"])
+@pytest.mark.parametrize("key", ["plant", "observer", "kalman_observer", "csmc", "fsmc"])
 def test_shipped_exponentials_are_scipys(all_fmus, key):
     from scipy.linalg import expm
 
@@ -120,8 +120,10 @@ def test_shipped_exponentials_are_scipys(all_fmus, key):
     # plant: exp(A h/2) and the phi-functions of the 0.5 ms internal step, for two
     # modes and one; observer and controllers (their prediction): the zero-order hold
     # of the design model at the 1 ms step; the observer's Kalman kind, for a two- and
-    # a one-mode model: the zero-order hold and the two process-noise integrals
-    assert len(entries) == {"plant": 4, "observer": 7}.get(key, 1)
+    # a one-mode model: the zero-order hold and the two process-noise integrals (the
+    # Kalman observer: those six alone); the controllers' lag correction: the
+    # zero-order hold of the two-mode test bed it is designed on
+    assert len(entries) == {"plant": 4, "observer": 7, "kalman_observer": 6}.get(key, 2)
     for matrix, value in entries:
         assert np.abs(matrix).max() > 0.1
         np.testing.assert_array_equal(value, expm(matrix))
