@@ -23,6 +23,18 @@ def _signals(points: int = 40):
     return 0.3 * np.sin(7.0 * k * H) + 1e-4 * np.cos(400.0 * k * H), 50.0 * np.cos(5.0 * k * H)
 
 
+def _in_startup(k: int) -> bool:
+    """Whether the sample after step ``k`` is in the start-up stage (before 0.02 s)."""
+    return (k + 1) * H < 0.02 - 1e-9
+
+
+def _timeline(make):
+    """A started core of ``make`` on a measurement timeline."""
+    core = make()
+    core.start(H, startup=True)
+    return core, MeasurementTimeline(core)
+
+
 def _on_time(core, theta, tau):
     """The current estimator as the FMU runs it without time stamps: correct at t_k with
     theta_k, predict with tau_k. Returns the corrected estimates and the priors."""
@@ -30,7 +42,7 @@ def _on_time(core, theta, tau):
     estimates, priors = [], [core.prior]
     for k in range(len(theta)):
         estimates.append(core.correct(theta[k]))
-        priors.append(core.predict(tau[k], H, startup=(k + 1) * H < 0.02 - 1e-9))
+        priors.append(core.predict(tau[k], H, startup=_in_startup(k)))
     return np.array(estimates), np.array(priors)
 
 
@@ -44,15 +56,13 @@ def test_on_time_measurements_give_the_current_estimator(make):
     """Lag 0 (flexlink's Gauss-Seidel): the estimate at t_k is the one corrected with theta_k."""
     theta, tau = _signals()
     expected, _ = _on_time(make(), theta, tau)
-    core = make()
-    core.start(H, startup=True)
-    timeline = MeasurementTimeline(core)
+    _, timeline = _timeline(make)
     for k in range(len(theta)):
         got = timeline.estimate(theta[k], k * H, H)
         np.testing.assert_array_equal(got, expected[k])
         # read again (a master reads after setting another input): no second correction
         np.testing.assert_array_equal(timeline.estimate(theta[k], k * H, H), expected[k])
-        timeline.predict(tau[k], H, (k + 1) * H < 0.02 - 1e-9, (k + 1) * H)
+        timeline.predict(tau[k], H, _in_startup(k), (k + 1) * H)
 
 
 @pytest.mark.parametrize("make", _cores(), ids=["luenberger", "kalman"])
@@ -61,12 +71,10 @@ def test_a_measurement_used_at_the_step_gives_the_prediction_form(make):
     arrives: they are the prediction for t_k+1 from the estimate corrected with theta_k."""
     theta, tau = _signals()
     _, priors = _on_time(make(), theta, tau)
-    core = make()
-    core.start(H, startup=True)
-    timeline = MeasurementTimeline(core)
+    _, timeline = _timeline(make)
     for k in range(len(theta)):
         timeline.estimate(theta[k], k * H, H)  # doStep(t_k) refreshes with theta_k
-        timeline.predict(tau[k], H, (k + 1) * H < 0.02 - 1e-9, (k + 1) * H)
+        timeline.predict(tau[k], H, _in_startup(k), (k + 1) * H)
         published = timeline.estimate(theta[k], k * H, H)  # read at t_k+1, theta_k still held
         np.testing.assert_array_equal(published, priors[k + 1])
 
@@ -77,14 +85,12 @@ def test_an_early_measurement_waits_for_its_time(make):
     estimates are the current estimator's (not corrected twice)."""
     theta, tau = _signals()
     expected, _ = _on_time(make(), theta, tau)
-    core = make()
-    core.start(H, startup=True)
-    timeline = MeasurementTimeline(core)
+    _, timeline = _timeline(make)
     np.testing.assert_array_equal(timeline.estimate(theta[0], 0.0, H), expected[0])
     for k in range(len(theta) - 1):
         early = timeline.estimate(theta[k + 1], (k + 1) * H, H)  # doStep(t_k)'s refresh
         np.testing.assert_array_equal(early, expected[k])
-        timeline.predict(tau[k], H, (k + 1) * H < 0.02 - 1e-9, (k + 1) * H)
+        timeline.predict(tau[k], H, _in_startup(k), (k + 1) * H)
         np.testing.assert_array_equal(timeline.estimate(theta[k + 1], (k + 1) * H, H),
                                       expected[k + 1])
 
@@ -97,10 +103,8 @@ def test_a_late_measurement_corrects_its_own_time_and_is_predicted_forward(make,
     no correction in between (the model's Ad, Bd: x <- Ad x + Bd tau)."""
     theta, tau = _signals()
     expected, _ = _on_time(make(), theta, tau)
-    core = make()
+    core, timeline = _timeline(make)
     ad, bd = core.matrices(H)[:2]
-    core.start(H, startup=True)
-    timeline = MeasurementTimeline(core)
     checked = 0
     for k in range(len(theta)):
         if k >= lag:
@@ -110,7 +114,7 @@ def test_a_late_measurement_corrects_its_own_time_and_is_predicted_forward(make,
                 z = ad @ z + bd * tau[j]
             np.testing.assert_allclose(got, z, rtol=1e-10, atol=1e-13)
             checked += 1
-        timeline.predict(tau[k], H, (k + 1) * H < 0.02 - 1e-9, (k + 1) * H)
+        timeline.predict(tau[k], H, _in_startup(k), (k + 1) * H)
     assert checked >= 10
 
 
