@@ -158,8 +158,12 @@ class ZohPredictor:
             rows = self._rows[h] = tuple((*ad[i].tolist(), float(bd[i])) for i in range(4))
         # Plain floats: for four states this is several times faster than numpy.
         x0, x1, x2, x3 = x
-        return tuple(a0 * x0 + a1 * x1 + a2 * x2 + a3 * x3 + b * tau
-                     for a0, a1, a2, a3, b in rows)
+        (a00, a01, a02, a03, b0), (a10, a11, a12, a13, b1), \
+            (a20, a21, a22, a23, b2), (a30, a31, a32, a33, b3) = rows
+        return (a00 * x0 + a01 * x1 + a02 * x2 + a03 * x3 + b0 * tau,
+                a10 * x0 + a11 * x1 + a12 * x2 + a13 * x3 + b1 * tau,
+                a20 * x0 + a21 * x1 + a22 * x2 + a23 * x3 + b2 * tau,
+                a30 * x0 + a31 * x1 + a32 * x2 + a33 * x3 + b3 * tau)
 
 
 def law_gain(lam: float = 40.0, design: DesignModel | None = None, coupling_scale: float = 1.0,

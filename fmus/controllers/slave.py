@@ -253,6 +253,8 @@ class _ControllerSlave(TableSlave):
         self._torques: deque[tuple[float, float]] = deque(maxlen=_MAX_LAG)
         #: ``(state_time, state inputs)`` of the latest torque made from stamped inputs.
         self._received: tuple[float, tuple[float, float, float, float]] | None = None
+        #: Per step size: whether the lag correction is added (see :meth:`_lag_applies`).
+        self._lag_correction_at: dict[float, bool] = {}
 
     def on_inputs_changed(self, names: Sequence[str]) -> None:
         if all(map(math.isfinite, map(self.__dict__.__getitem__, names))):
@@ -314,7 +316,7 @@ class _ControllerSlave(TableSlave):
                 x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)
                                               for i in range(min(lag, _MAX_LAG))], h)
             previous = self._received
-            if (lag == 1 and previous is not None and self.lag_correction
+            if (lag == 1 and previous is not None and self._lag_applies(h)
                     and abs(start - h - previous[0]) < 0.5 * h):
                 correction = self.core.lag_torque(
                     effect, received, previous[1],
@@ -328,6 +330,15 @@ class _ControllerSlave(TableSlave):
         self._write(out)
         self._torques.append((t, out.tau))
 
+    def _lag_applies(self, h: float) -> bool:
+        """``lag_correction`` and a correction designed non-zero at ``h`` (once per step
+        size: the design's gain is zero where it does not help)."""
+        applies = self._lag_correction_at.get(h)
+        if applies is None:
+            applies = self._lag_correction_at[h] = (bool(self.lag_correction)
+                                                    and self.core.lag_applies(h))
+        return applies
+
     @property
     def tau_time(self) -> float:
         """The torque's time stamp: the controller's own time."""
@@ -335,7 +346,10 @@ class _ControllerSlave(TableSlave):
 
     def _torque_at(self, t: float, h: float) -> float:
         """The torque this controller made for ``t`` (0 before its first output)."""
-        for time, tau in reversed(self._torques):
+        torques = self._torques
+        if torques and torques[-1][0] <= t + 0.5 * h:  # the latest: one step of lag
+            return torques[-1][1]
+        for time, tau in reversed(torques):
             if time <= t + 0.5 * h:
                 return tau
         return 0.0

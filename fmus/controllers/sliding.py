@@ -443,6 +443,12 @@ class SlidingModeCore:
         zero where that design is not used)."""
         return self._lag_rows(h)[0]
 
+    def lag_applies(self, h: float) -> bool:
+        """Whether :meth:`lag_torque` can be non-zero at the step ``h``: the design used
+        its correction there (else ``g = 0`` and the law at the predicted state stands
+        alone, so a caller skips the correction's inputs)."""
+        return any(self._lag_rows(h)[0])
+
     def _lag_rows(self, h: float):
         """``(g, g Ad, g Bd)`` for the step ``h`` (plain floats), from the design made
         once per law, design model and step in the process."""

@@ -157,3 +157,25 @@ def test_the_lag_torque_is_the_gain_on_the_design_models_prediction_error():
     assert core.lag_torque(0.5, x, previous, tau, H) == pytest.approx(want, rel=1e-6)
     assert abs(want) > 0.1
     assert core.lag_torque(0.01, x, previous, tau, H) == 0.0  # before t_on = 0.02 s
+
+
+@pytest.mark.parametrize("design", ["paper", "robust"])
+def test_the_lag_correction_applies_where_its_design_uses_it(design):
+    """lag_applies follows flexlink.nominal.lag_correction's verdict for the law: the
+    paper's law gets a correction at 1 ms, the robust design's law (whose one-step-late
+    loop keeps its slow mode) none, so its controller skips the correction's inputs."""
+    from flexlink.designs import DESIGNS
+    from flexlink.nominal import lag_correction, law_gain
+
+    values = DESIGNS[design].parameters_for("jacobi").get("fsmc", {})
+    params = SmcParameters(lam=values.get("lambda", 40.0),
+                           coupling_scale=values.get("coupling_scale", 1.0),
+                           modal_damping=values.get("modal_damping", 0.0),
+                           hub_damping=values.get("hub_damping", 0.0))
+    verdict = lag_correction(H, law_gain(params.lam, None, params.coupling_scale,
+                                         params.modal_damping, params.hub_damping))
+    core = SlidingModeCore(params)
+    assert core.lag_applies(H) is verdict.used
+    assert core.lag_applies(H) is (design == "paper")
+    if not verdict.used:
+        assert core.lag_torque(0.5, (0.2, 0.003, 1.5, -0.4), (0.1, 0.0, 0.0, 0.0), 5.0, H) == 0.0
