@@ -21,10 +21,10 @@ Noise model
 -----------
 Measurement: ``theta_k`` plus white noise of variance
 
-    ``R = measurement_noise_floor^2 + measurement_resolution^2 / 12 + measurement_noise_std^2``
+    ``R = measurement_noise_floor^2 + measurement_resolution^2 + measurement_noise_std^2``
 
-(an encoder's rounding error is uniform over one count ``q``: variance ``q^2 / 12``;
-its additive noise; and a floor, the part of the innovation that no sensor
+(an encoder's rounding error, one count ``q`` as its standard deviation; its additive
+noise; and a floor, the part of the innovation that no sensor
 removes: the model's own error, which keeps the ideal-sensor design from
 trusting the measurement without limit). Process: white acceleration noise on
 every coordinate, spectral densities ``process_noise_hub`` [rad^2/s^3] on the
@@ -51,7 +51,7 @@ floor 1e-5 rad and both process noises 9e-6 (3e-3 squared), the four loops on an
 ideal sensor are within 2 % of the true-state loops (peaks 1.00 on the two-mode
 plant, 1.02 on the one-mode plant, whose model the default two-mode estimator
 does not match); on the default job a 12-bit encoder (``measurement_resolution``
-2 pi / 4096) gives a torque RMS at rest of 3.2 N m (the Luenberger kind: 27.5)
+2 pi / 4096) gives a torque RMS at rest of 0.41 N m (the Luenberger kind: 27.5)
 and white noise of 1e-3 rad 1.4-2.7 N m (Luenberger: 48). Ten times more process
 noise (or a ten times lower floor) makes the one-mode loop diverge (the model
 mismatch); less raises the residual vibration at rest on noisy sensors (a slow
@@ -99,8 +99,17 @@ def model_modes_for(step: float, model_modes: int = 0) -> int:
 
 
 def measurement_variance(floor: float, resolution: float, noise_std: float) -> float:
-    """``R = floor^2 + resolution^2 / 12 + noise_std^2`` [rad^2]."""
-    return floor * floor + resolution * resolution / 12.0 + noise_std * noise_std
+    """``R = floor^2 + resolution^2 + noise_std^2`` [rad^2].
+
+    An encoder's rounding error is uniform over its count ``q`` (variance ``q^2 / 12``)
+    only while the angle crosses many counts per sample. Near rest it is an offset of
+    up to ``q / 2`` that holds for many samples, not white noise, and a filter told
+    ``q^2 / 12`` chases it: with the 12-bit encoder the FSMC's loop then keeps a limit
+    cycle of 3.2 N m rms torque at rest on flexlink's Gauss-Seidel master (0.94 one
+    step late). Counting ``q`` as one standard deviation gives 0.41 and 0.35 N m, the
+    same settling time and peaks within 3 % (``studies/master_lag.py``,
+    ``studies/encoder_noise.py``)."""
+    return floor * floor + resolution * resolution + noise_std * noise_std
 
 
 def process_noise_covariances(a: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:

@@ -172,7 +172,7 @@ VARIABLES = (
              "as many as communication_step resolves (2 below 1.886 ms, else 1)",
              type="Integer", min=0, max=2),
     Variable("measurement_resolution", "parameter", 0.0,
-             "Kalman: the sensor's count angle q, 2 pi / counts (0: none); variance q^2/12",
+             "Kalman: the sensor's count angle q, 2 pi / counts (0: none); variance q^2",
              "rad", min=0.0, max=math.pi),
     Variable("measurement_noise_std", "parameter", 0.0,
              "Kalman: standard deviation of the sensor's noise", "rad", min=0.0, max=1.0),

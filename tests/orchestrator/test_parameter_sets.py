@@ -53,8 +53,8 @@ FINAL_BAND = 1e-3  # rad
 REST_FACTOR = 2.0
 
 
-def _spec(loop, step):
-    spec = preset(*loop, step=step, stop=STOP)
+def _spec(loop, step, sensor="ideal"):
+    spec = preset(*loop, step=step, stop=STOP, sensor=sensor)
     bind_set(spec, roles_of(spec), validated_set("jacobi", step))
     return use_kalman_observer_fmu(spec)
 
@@ -67,18 +67,18 @@ class _Runs:
         self.tmp = tmp_path_factory
         self.cache: dict = {}
 
-    def gauss_seidel(self, loop, step):
-        key = ("gauss-seidel", loop, step)
+    def gauss_seidel(self, loop, step, sensor="ideal"):
+        key = ("gauss-seidel", loop, step, sensor)
         if key not in self.cache:
-            spec = _spec(loop, step)
+            spec = _spec(loop, step, sensor)
             result = CoSimulation(spec, self.fmus, schedule=GaussSeidel()).run()
             self.cache[key] = (result, summarise(result, roles_of(spec), THETA_D))
         return self.cache[key]
 
-    def jacobi(self, loop, step, host):
-        key = (host, loop, step)
+    def jacobi(self, loop, step, host, sensor="ideal"):
+        key = (host, loop, step, sensor)
         if key not in self.cache:
-            spec = _spec(loop, step)
+            spec = _spec(loop, step, sensor)
             if host == "flexlink":
                 result = CoSimulation(spec, self.fmus, schedule=Jacobi()).run()
             else:
@@ -193,8 +193,11 @@ CASES = [(step, loop, host) for step in JACOBI_STEPS for loop in LOOPS for host 
 def test_jacobi_set_runs_the_papers_loop_as_gauss_seidel_does(runs, step, loop, host):
     if host == "libcosim":
         pytest.importorskip("libcosimpy")
-    result, summary = runs.jacobi(loop, step, host)
-    _, reference = runs.gauss_seidel(loop, step)
+    _assert_within_bands(runs.jacobi(loop, step, host), runs.gauss_seidel(loop, step))
+
+
+def _assert_within_bands(run, reference_run):
+    (result, summary), (reference_result, reference) = run, reference_run
     assert result.error is None and np.all(np.isfinite(result.values)), result.error
     assert result.time[-1] == pytest.approx(STOP)
     settling = summary["settling_time"]
@@ -204,11 +207,31 @@ def test_jacobi_set_runs_the_papers_loop_as_gauss_seidel_does(runs, step, loop, 
     for metric in ("max_abs_tip_deflection", "max_abs_torque"):
         ratio = summary[metric] / reference[metric]
         assert abs(ratio - 1.0) <= PEAK_BAND, (metric, summary[metric], reference[metric])
-    final = runs.gauss_seidel(loop, step)[0].column("plant.theta")[-1]
+    final = reference_result.column("plant.theta")[-1]
     assert abs(result.column("plant.theta")[-1] - final) <= FINAL_BAND
     rest = summary["rms_torque_at_rest"] / reference["rms_torque_at_rest"]
     assert 1.0 / REST_FACTOR <= rest <= REST_FACTOR, (summary["rms_torque_at_rest"],
                                                       reference["rms_torque_at_rest"])
+
+
+#: Behind the 12-bit encoder, at the step where the quantisation weighs most on the late
+#: loop (at 1 ms the limit cycles at rest leave two FSMC observer loops just outside, one
+#: 0.45x at rest, one 1.3e-3 rad off: less than a count; studies/master_lag.py).
+ENCODER_STEP = 0.5e-3
+
+
+@pytest.mark.parametrize("loop", LOOPS, ids=["-".join(map(str, lp)) for lp in LOOPS])
+def test_behind_the_12_bit_encoder_jacobi_runs_the_loop_as_gauss_seidel_does(runs, loop):
+    """The Kalman observer takes the encoder's count as one standard deviation of its
+    measurement error (``measurement_variance``): told ``q^2 / 12`` it chased the rounding
+    error near rest, and 4 of these 8 loops missed (the Gauss-Seidel observer loops kept a
+    limit cycle at rest 2.5-20 times the Jacobi ones')."""
+    _assert_within_bands(runs.jacobi(loop, ENCODER_STEP, "flexlink", "encoder"),
+                         runs.gauss_seidel(loop, ENCODER_STEP, "encoder"))
+    spec = _spec(loop, ENCODER_STEP, "encoder")
+    if loop[1] == "observer":  # the observer was told the encoder's count
+        assert spec.instances["observer"].parameters["measurement_resolution"] == (
+            pytest.approx(2 * math.pi / 4096))
 
 
 LIBCOSIM_CASES = [(step, loop) for step in JACOBI_STEPS for loop in LOOPS]

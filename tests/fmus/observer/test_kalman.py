@@ -84,10 +84,10 @@ def test_the_process_noise_is_the_integral_of_the_continuous_one():
     assert q_hub[0, 0] == pytest.approx(H**3 / 3, rel=1e-3)
 
 
-def test_the_measurement_variance_counts_an_encoders_rounding_as_q2_over_12():
+def test_the_measurement_variance_counts_an_encoders_count_as_one_standard_deviation():
     q = 2 * math.pi / 4096
-    assert measurement_variance(0.0, q, 0.0) == pytest.approx(q * q / 12, rel=1e-15)
-    assert measurement_variance(1e-5, q, 1e-3) == pytest.approx(1e-10 + q * q / 12 + 1e-6,
+    assert measurement_variance(0.0, q, 0.0) == pytest.approx(q * q, rel=1e-15)
+    assert measurement_variance(1e-5, q, 1e-3) == pytest.approx(1e-10 + q * q + 1e-6,
                                                                 rel=1e-15)
 
 
