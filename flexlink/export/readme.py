@@ -43,7 +43,7 @@ def _sensor_text(sensor: str, entry: dict) -> str:
         return head + " (every figure the Gauss-Seidel run's)"
     missed = ", ".join(f"{_CRITERIA[k]} {n}" for k, n in sorted(entry["missed"].items()))
     return (f"{head} (settling within {100 * entry['settling']:.2g} %, peaks within "
-            f"{100 * entry['peaks']:.2g} %, final angle within {entry['final_angle']:.1g} rad, "
+            f"{100 * entry['peaks']:.2g} %, final angle within {entry['final_angle']:.2g} rad, "
             f"rest torque {low:.2g}-{high:.2g}x" + (f"; missed: {missed}" if missed else "")
             + ")")
 
