@@ -40,10 +40,10 @@ __all__ = ["ParameterSet", "LOOP_SET", "JACOBI_SWITCHES", "wires_time_stamps",
 #: (and no parameter set binds the observer's Luenberger poles): behind an encoder the
 #: Luenberger kind turns quantisation into torque chatter (27.5 N m RMS at rest behind
 #: the 12-bit default encoder on the default job) where the Kalman kind, told the
-#: encoder's measurement model, stays at 0.41 N m (README, "The loop at rest against the
+#: encoder's measurement model, stays at 0.18 N m (README, "The loop at rest against the
 #: sensor"). The paper design on the Jacobi master keeps the set's validated Luenberger
 #: observer; the robust design brings its own poles, and there the Kalman kind keeps the
-#: torque at rest at 1.5-2.9 N m at the envelope's corners (the Luenberger kind: 17-460).
+#: torque at rest at 1.9-2.3 N m at the envelope's corners (the Luenberger kind: 17-460).
 SENSOR_OBSERVER_KIND = "kalman"
 
 

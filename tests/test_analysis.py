@@ -184,7 +184,7 @@ def test_the_kalman_kind_follows_its_fmu_parameters():
     coarse = LoopDesign.from_parameters(STEP, 2, "observer", {"observer": {
         "kind": "kalman", "measurement_resolution": 2 * math.pi / 4096}})
     assert fine.observer_kind == "kalman" and fine.measurement_var == pytest.approx(1e-10)
-    assert coarse.measurement_var == pytest.approx(1e-10 + (2 * math.pi / 4096) ** 2)
+    assert coarse.measurement_var == pytest.approx(1e-10 + (2 * math.pi / 4096) ** 2 / 12)
 
     def radius(design):
         block = observer_block(STEP, kind="kalman", measurement_var=design.measurement_var)

@@ -15,16 +15,24 @@ both models: the same clamped-free eigenfunction).
 Same timing as the Luenberger kind (current-estimator form):
 
 * predict  ``xbar_k = Ad xhat_(k-1) + Bd tau_(k-1)``
-* correct  ``xhat_k = xbar_k + M (theta_k - xbar_k[0])``
+* correct  ``xhat_k = xbar_k + M d(theta_k - xbar_k[0])``
+
+``d`` is the identity, or behind an encoder (``measurement_resolution`` ``q > 0``)
+after the start-up stage the count's dead zone: an encoder that reads ``theta_k``
+says the angle is within ``q / 2`` of it, so a prediction inside that count is
+not corrected, and one outside is corrected by the innovation beyond the count's
+edge, ``d(r) = sign(r) max(|r| - q / 2, 0)`` (quantisation-aware: the filter
+keeps its gain in motion and stops chasing the rounding error near rest, where it
+is an offset that holds over many samples, not the white noise ``R`` counts).
 
 Noise model
 -----------
 Measurement: ``theta_k`` plus white noise of variance
 
-    ``R = measurement_noise_floor^2 + measurement_resolution^2 + measurement_noise_std^2``
+    ``R = measurement_noise_floor^2 + measurement_resolution^2 / 12 + measurement_noise_std^2``
 
-(an encoder's rounding error, one count ``q`` as its standard deviation; its additive
-noise; and a floor, the part of the innovation that no sensor
+(an encoder's rounding error is uniform over one count ``q``: variance ``q^2 / 12``;
+its additive noise; and a floor, the part of the innovation that no sensor
 removes: the model's own error, which keeps the ideal-sensor design from
 trusting the measurement without limit). Process: white acceleration noise on
 every coordinate, spectral densities ``process_noise_hub`` [rad^2/s^3] on the
@@ -51,7 +59,8 @@ floor 1e-5 rad and both process noises 9e-6 (3e-3 squared), the four loops on an
 ideal sensor are within 2 % of the true-state loops (peaks 1.00 on the two-mode
 plant, 1.02 on the one-mode plant, whose model the default two-mode estimator
 does not match); on the default job a 12-bit encoder (``measurement_resolution``
-2 pi / 4096) gives a torque RMS at rest of 0.41 N m (the Luenberger kind: 27.5)
+2 pi / 4096) gives a torque RMS at rest of 0.18 N m with the count's dead zone (3.2
+without it; the Luenberger kind: 27.5)
 and white noise of 1e-3 rad 1.4-2.7 N m (Luenberger: 48). Ten times more process
 noise (or a ten times lower floor) makes the one-mode loop diverge (the model
 mismatch); less raises the residual vibration at rest on noisy sensors (a slow
@@ -99,17 +108,8 @@ def model_modes_for(step: float, model_modes: int = 0) -> int:
 
 
 def measurement_variance(floor: float, resolution: float, noise_std: float) -> float:
-    """``R = floor^2 + resolution^2 + noise_std^2`` [rad^2].
-
-    An encoder's rounding error is uniform over its count ``q`` (variance ``q^2 / 12``)
-    only while the angle crosses many counts per sample. Near rest it is an offset of
-    up to ``q / 2`` that holds for many samples, not white noise, and a filter told
-    ``q^2 / 12`` chases it: with the 12-bit encoder the FSMC's loop then keeps a limit
-    cycle of 3.2 N m rms torque at rest on flexlink's Gauss-Seidel master (0.94 one
-    step late). Counting ``q`` as one standard deviation gives 0.41 and 0.35 N m, the
-    same settling time and peaks within 3 % (``studies/master_lag.py``,
-    ``studies/encoder_noise.py``)."""
-    return floor * floor + resolution * resolution + noise_std * noise_std
+    """``R = floor^2 + resolution^2 / 12 + noise_std^2`` [rad^2]."""
+    return floor * floor + resolution * resolution / 12.0 + noise_std * noise_std
 
 
 def process_noise_covariances(a: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -203,6 +203,9 @@ class KalmanCore:
         modes' prior is 0).
     params : LinkParameters, optional
         The link the model is made of (the paper's by default).
+    resolution : float
+        The encoder's count angle ``q`` [rad] (``measurement_resolution``): the dead zone
+        of the correction after the start-up stage is ``q / 2``; 0: none.
     """
 
     #: What a correction and a prediction change (each replaced, never changed in
@@ -212,8 +215,10 @@ class KalmanCore:
     def __init__(self, model_modes: int = 2, measurement_var: float = 1e-10,
                  process_noise=(9e-6, 9e-6), startup_std=(0.1, 0.01, 1.0, 1.0),
                  initial_estimate=(0.1, 0.004, 0.2, 0.5),
-                 params: LinkParameters | None = None) -> None:
+                 params: LinkParameters | None = None, resolution: float = 0.0) -> None:
         problems = []
+        if not (math.isfinite(resolution) and resolution >= 0.0):
+            problems.append(f"measurement_resolution = {resolution!r}: must be >= 0")
         if model_modes not in (1, 2):
             problems.append(f"model_modes = {model_modes!r}: allowed are 1 and 2")
         if not (math.isfinite(measurement_var) and measurement_var > 0.0):
@@ -240,6 +245,8 @@ class KalmanCore:
         self.c = np.zeros(size)
         self.c[0] = 1.0
         self.r = float(measurement_var)
+        #: Half the encoder's count: the correction's dead zone after the start-up stage.
+        self.dead_zone = 0.5 * float(resolution)
         self.noise = (hub, modal)
         coordinate_std = [stds[0]] + [stds[1]] * (n - 1)
         rate_std = [stds[2]] + [stds[3]] * (n - 1)
@@ -281,7 +288,7 @@ class KalmanCore:
         starts from the stored prior covariance each time.)"""
         if self._gain is None:
             raise RuntimeError("call start(h) before the first correction")
-        self.innovation = theta - self.prior[0]
+        self.innovation = innovation = theta - self.prior[0]
         if self._startup:
             p = self._p_prior
             pc = p @ self.c
@@ -290,7 +297,11 @@ class KalmanCore:
             self._p_post = keep @ p @ keep.T + np.outer(gain, gain) * self.r  # Joseph form
         else:
             gain = self._gain
-        self.estimate = self.prior + gain * self.innovation
+            zone = self.dead_zone
+            if zone:  # the prediction within the count the encoder reads: no correction
+                innovation = (innovation - zone if innovation > zone
+                              else innovation + zone if innovation < -zone else 0.0)
+        self.estimate = self.prior + gain * innovation
         return self.estimate
 
     def published(self, state: np.ndarray) -> list[float]:

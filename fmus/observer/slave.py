@@ -172,7 +172,8 @@ VARIABLES = (
              "as many as communication_step resolves (2 below 1.886 ms, else 1)",
              type="Integer", min=0, max=2),
     Variable("measurement_resolution", "parameter", 0.0,
-             "Kalman: the sensor's count angle q, 2 pi / counts (0: none); variance q^2",
+             "Kalman: the sensor's count angle q, 2 pi / counts (0: none); variance q^2/12, and "
+             "no correction of a prediction within q/2 of the reading after the start-up stage",
              "rad", min=0.0, max=math.pi),
     Variable("measurement_noise_std", "parameter", 0.0,
              "Kalman: standard deviation of the sensor's noise", "rad", min=0.0, max=1.0),
@@ -310,7 +311,7 @@ class FlexlinkObserver(TableSlave):
                     (float(self.process_noise_hub), float(self.process_noise_modal)),
                     (float(self.startup_std_theta), float(self.startup_std_q),
                      float(self.startup_std_theta_dot), float(self.startup_std_q_dot)),
-                    start)
+                    start, resolution=float(self.measurement_resolution))
                 self.core.start(float(self.communication_step), self._in_startup(self.time))
             else:
                 bounds = SwitchingBounds(self.eta_ob, self.e3_bound, self.e4_guess,

@@ -214,17 +214,17 @@ def _assert_within_bands(run, reference_run):
                                                       reference["rms_torque_at_rest"])
 
 
-#: Behind the 12-bit encoder, at the step where the quantisation weighs most on the late
-#: loop (at 1 ms the limit cycles at rest leave two FSMC observer loops just outside, one
-#: 0.45x at rest, one 1.3e-3 rad off: less than a count; studies/master_lag.py).
+#: Behind the 12-bit encoder at 0.5 ms (at 1 ms the four observer loops are 2.05-2.3x
+#: the Gauss-Seidel loops' torque at rest, which is the ideal sensor's, just outside the
+#: band; studies/master_lag.py).
 ENCODER_STEP = 0.5e-3
 
 
 @pytest.mark.parametrize("loop", LOOPS, ids=["-".join(map(str, lp)) for lp in LOOPS])
 def test_behind_the_12_bit_encoder_jacobi_runs_the_loop_as_gauss_seidel_does(runs, loop):
-    """The Kalman observer takes the encoder's count as one standard deviation of its
-    measurement error (``measurement_variance``): told ``q^2 / 12`` it chased the rounding
-    error near rest, and 4 of these 8 loops missed (the Gauss-Seidel observer loops kept a
+    """The Kalman observer does not correct a prediction within the count the encoder
+    reads (``KalmanCore``'s dead zone): without it the filter chased the rounding error
+    near rest, and 4 of these 8 loops missed (the Gauss-Seidel observer loops kept a
     limit cycle at rest 2.5-20 times the Jacobi ones')."""
     _assert_within_bands(runs.jacobi(loop, ENCODER_STEP, "flexlink", "encoder"),
                          runs.gauss_seidel(loop, ENCODER_STEP, "encoder"))

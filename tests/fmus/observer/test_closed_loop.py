@@ -40,7 +40,7 @@ With a sensor, default job (FSMC, two modes; at rest = after 3.5 s):
 sensor                     kind        torque RMS       tip RMS      ts ratio
 =========================  ==========  ===============  ===========  ==========
 12-bit encoder             luenberger  27.5 N m         1.43 mm      0.999
-12-bit encoder             kalman      0.41 N m         0.089 mm     1.000
+12-bit encoder             kalman      0.18 N m         0.028 mm     1.000
 white noise 1e-3 rad       kalman      1.4 N m          0.475 mm     0.996
 =========================  ==========  ===============  ===========  ==========
 
@@ -247,10 +247,12 @@ def sensor_runs(fmu_cache):
 def test_the_kalman_loop_is_quiet_at_rest_behind_a_coarse_or_noisy_sensor(
         sensor, sensor_runs, kalman_runs):
     """Issue 15: torque RMS at rest <= 11 N m (12-bit; white noise: 17 N m), tip RMS <= 0.6
-    mm, settling within 5 % of the ideal-sensor run, no divergence (measured 0.41 N m,
-    0.089 mm, 1.000; white: 1.4 N m, 0.475 mm, 0.996). The observer was told the sensor
+    mm, settling within 5 % of the ideal-sensor run, no divergence (measured 0.18 N m,
+    0.028 mm, 1.000; white: 1.4 N m, 0.475 mm, 0.996). The observer was told the sensor
     (measurement_resolution 2 pi / 4096 or measurement_noise_std 1e-3, bound from the
-    encoder's parameters as cosim run binds them)."""
+    encoder's parameters as cosim run binds them). Behind the encoder the count's dead
+    zone keeps the torque at rest within 1.5x of the ideal sensor's (1.0x; without it the
+    filter chased the rounding error: 3.2 N m, 18x); white noise raises it (7.9x)."""
     (result, summary), (_, ideal) = sensor_runs["kalman", sensor], kalman_runs["fsmc", 2]
     assert result.complete, result.error
     torque_bound, tip_bound = QUIET[sensor]
@@ -261,13 +263,16 @@ def test_the_kalman_loop_is_quiet_at_rest_behind_a_coarse_or_noisy_sensor(
     # the sensor was really in the loop, and the observer was told about it
     measured = result.column("sensor.theta_measured")
     assert np.abs(measured - result.column("plant.theta")).max() > 1e-4
-    assert summary["rms_torque_at_rest"] > 1.5 * ideal["rms_torque_at_rest"]
+    if sensor == "12-bit":
+        assert summary["rms_torque_at_rest"] <= 1.5 * ideal["rms_torque_at_rest"]
+    else:
+        assert summary["rms_torque_at_rest"] > 3 * ideal["rms_torque_at_rest"]
 
 
 def test_the_kalman_kind_halves_the_luenberger_chatter_of_a_12_bit_encoder(sensor_runs):
     """At most half of the Luenberger kind's torque RMS at rest behind the same encoder
-    (measured 0.41 against 27.5 N m; issue 15 measured 21.9 N m with the old defaults),
-    and the tip's (0.089 against 1.43 mm)."""
+    (measured 0.18 against 27.5 N m; issue 15 measured 21.9 N m with the old defaults),
+    and the tip's (0.028 against 1.43 mm)."""
     (_, kalman), (_, luenberger) = sensor_runs["kalman", "12-bit"], sensor_runs[
         "luenberger", "12-bit"]
     assert kalman["rms_torque_at_rest"] <= 0.5 * luenberger["rms_torque_at_rest"]

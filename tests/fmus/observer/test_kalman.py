@@ -84,11 +84,36 @@ def test_the_process_noise_is_the_integral_of_the_continuous_one():
     assert q_hub[0, 0] == pytest.approx(H**3 / 3, rel=1e-3)
 
 
-def test_the_measurement_variance_counts_an_encoders_count_as_one_standard_deviation():
+def test_the_measurement_variance_counts_an_encoders_rounding_as_q2_over_12():
     q = 2 * math.pi / 4096
-    assert measurement_variance(0.0, q, 0.0) == pytest.approx(q * q, rel=1e-15)
-    assert measurement_variance(1e-5, q, 1e-3) == pytest.approx(1e-10 + q * q + 1e-6,
+    assert measurement_variance(0.0, q, 0.0) == pytest.approx(q * q / 12, rel=1e-15)
+    assert measurement_variance(1e-5, q, 1e-3) == pytest.approx(1e-10 + q * q / 12 + 1e-6,
                                                                 rel=1e-15)
+
+
+@pytest.mark.parametrize("startup", [False, True])
+def test_behind_an_encoder_a_prediction_within_the_count_read_is_not_corrected(startup):
+    """The dead zone q/2 after the start-up stage: an innovation r within it corrects
+    nothing, one beyond it corrects by M (r - sign(r) q/2), the plain filter's gain on
+    the excess (M from the same core without a resolution); in the start-up stage the
+    plain correction; the published innovation is the raw one."""
+    q = 2 * math.pi / 4096
+    plain, coarse = KalmanCore(2, 1e-6), KalmanCore(2, 1e-6, resolution=q)
+    for core in (plain, coarse):
+        core.start(H, startup=startup)
+    prior = plain.prior.copy()
+    gain = plain.correct(prior[0] + 1.0) - prior  # M times a unit innovation
+    for r in (0.3 * q, -0.49 * q, 0.8 * q, -2.5 * q):
+        plain.correct(prior[0] + r)
+        got = coarse.correct(prior[0] + r)
+        assert coarse.innovation == pytest.approx(r, rel=1e-12)
+        if startup:
+            np.testing.assert_allclose(got, plain.estimate, rtol=1e-12, atol=1e-15)
+            continue
+        excess = 0.0 if abs(r) <= q / 2 else r - math.copysign(q / 2, r)
+        np.testing.assert_allclose(got, prior + gain * excess, rtol=1e-9, atol=1e-15)
+    with pytest.raises(ValueError, match="measurement_resolution = -1.0: must be >= 0"):
+        KalmanCore(2, resolution=-1.0)
 
 
 def test_the_model_is_the_link_linearised_and_sampled_with_the_one_zero_order_hold():

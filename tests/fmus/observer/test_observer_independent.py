@@ -205,7 +205,7 @@ KALMAN_STARTUP = {"startup_std_theta": 0.05, "startup_std_q": 0.02,
 
 
 def _variance(p: dict) -> float:
-    return (p["measurement_noise_floor"] ** 2 + p["measurement_resolution"] ** 2
+    return (p["measurement_noise_floor"] ** 2 + p["measurement_resolution"] ** 2 / 12
             + p["measurement_noise_std"] ** 2)
 
 
@@ -214,7 +214,7 @@ def _variance(p: dict) -> float:
 @pytest.mark.parametrize("modes", [2, 1])
 def test_the_kalman_gain_is_the_test_bed_models(observer_fmu, modes):
     """After the start-up stage the applied gain is the steady-state Kalman gain of the
-    independent test-bed model with R = floor^2 + q^2 + std^2 and the two process
+    independent test-bed model with R = floor^2 + q^2/12 + std^2 and the two process
     noises (the four published components; to 1e-5: scipy's solver's accuracy)."""
     h = 1e-3
     _, _, _, want = ind.kalman_design(modes, _variance(KALMAN), KALMAN["process_noise_hub"],
