@@ -231,11 +231,12 @@ def test_kalman_fmu_matches_its_core_through_the_start_up_stage(observer_fmu, pr
     """The FMU drives its core as documented: start-up corrections (time-varying gain)
     for the samples before startup_time = 0.02 s, the steady-state gain after; the
     estimates published are [theta, q1, theta_dot, q1_dot] of the six-state model
-    (prediction form: those of the prior)."""
+    (prediction form: those of the prior), with the encoder's count as the correction's
+    dead zone after the start-up stage."""
     h = 1e-3
     params = {"measurement_resolution": 2 * np.pi / 4096, "measurement_noise_std": 1e-4}
     core = KalmanCore(2, measurement_variance(1e-5, params["measurement_resolution"], 1e-4),
-                      initial_estimate=PAPER_X0)
+                      initial_estimate=PAPER_X0, resolution=params["measurement_resolution"])
     core.start(h, True)
     rng = np.random.default_rng(11)
     obs = _kalman(observer_fmu, prediction_estimator=prediction, **params)
