@@ -89,6 +89,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import block_diag
 
+from .fmus.controllers.late_states import LinkStatePredictor, link_prediction_used
 from .fmus.observer.design import C_THETA, check_poles, place_current_estimator
 from .fmus.observer.kalman import KalmanCore, measurement_variance, model_modes_for
 from .fmus.observer.luenberger import DEFAULT_POLES
@@ -181,6 +182,12 @@ class LoopDesign:
     lag_correction : bool
         With ``predict_steps = 1``: the time-stamped controller one step late,
         with its lag correction (:func:`flexlink.nominal.lag_correction`).
+    test_bed_prediction : int
+        With ``predict_steps = 1``: 0, the prediction on the design model; 1 or 2, on the
+        test bed with that many modes
+        (:class:`~flexlink.fmus.controllers.late_states.LinkStatePredictor`, no
+        correction), as the controllers with ``state_model_modes`` use it where it is
+        the stable one.
     lam : float
         Sliding-surface slope lambda [1/s].
     coupling_scale, modal_damping, hub_damping : float
@@ -201,6 +208,7 @@ class LoopDesign:
     prediction_estimator: bool = False
     predict_steps: int = 0
     lag_correction: bool = False
+    test_bed_prediction: int = 0
     lam: float = 40.0
     coupling_scale: float = 1.0
     modal_damping: float = 0.0
@@ -226,6 +234,10 @@ class LoopDesign:
         if self.observer_kind not in OBSERVER_KINDS:
             problems.append(f"observer kind = {self.observer_kind!r}: allowed: "
                             f"{', '.join(OBSERVER_KINDS)}")
+        if self.test_bed_prediction not in (0, 1, 2) or (self.test_bed_prediction and (
+                self.predict_steps != 1 or self.lag_correction)):
+            problems.append(f"test_bed_prediction = {self.test_bed_prediction!r}: 0, or 1 "
+                            "or 2 with predict_steps = 1 and no lag correction")
         if self.lag_correction and self.predict_steps != 1:
             problems.append("lag_correction = True: needs predict_steps = 1 (the controller "
                             "one step late)")
@@ -248,9 +260,13 @@ class LoopDesign:
             ``rigid_pole_2``, ``prediction_estimator``, ``kind`` and the Kalman
             kind's ``model_modes``, ``measurement_*`` and ``process_noise_*``; the
             controller's
-            ``lambda``, ``predict_steps``, ``coupling_scale``, ``modal_damping``
-            and ``hub_damping``. Other parameters do not enter the linear loop
-            (the approach reference and the feedforward are inputs to it).
+            ``lambda``, ``predict_steps``, ``coupling_scale``, ``modal_damping``,
+            ``hub_damping`` and ``state_model_modes`` (on true states the plant's
+            modes, as :func:`~flexlink.orchestrator.system.preset` sets it; with
+            ``predict_steps = 1`` the prediction on the link where the controllers use
+            it, :func:`~flexlink.fmus.controllers.late_states.link_prediction_used`).
+            Other parameters do not enter the linear loop (the approach reference and
+            the feedforward are inputs to it).
         """
         parameters = parameters or {}
         observer = dict(parameters.get("observer", {}))
@@ -268,14 +284,22 @@ class LoopDesign:
                   "process_noise": tuple(float(observer.get(name, _OBSERVER_DEFAULTS[name]))
                                          for name in ("process_noise_hub",
                                                       "process_noise_modal"))}
+        law = {"lam": float(controller.get("lambda", 40.0)),
+               "coupling_scale": float(controller.get("coupling_scale", 1.0)),
+               "modal_damping": float(controller.get("modal_damping", 0.0)),
+               "hub_damping": float(controller.get("hub_damping", 0.0))}
+        predict_steps = int(controller.get("predict_steps", 0))
+        link_modes = int(controller.get("state_model_modes",
+                                        plant_modes if states == "true" else 0))
+        on_link = bool(predict_steps == 1 and link_modes and link_prediction_used(
+            float(step), nominal_law_gain(law["lam"], None, law["coupling_scale"],
+                                          law["modal_damping"], law["hub_damping"]),
+            link_modes))
         return cls(step=float(step), plant_modes=int(plant_modes), states=states,
                    observer_poles=poles, **kalman,
                    prediction_estimator=bool(observer.get("prediction_estimator", False)),
-                   predict_steps=int(controller.get("predict_steps", 0)),
-                   lam=float(controller.get("lambda", 40.0)),
-                   coupling_scale=float(controller.get("coupling_scale", 1.0)),
-                   modal_damping=float(controller.get("modal_damping", 0.0)),
-                   hub_damping=float(controller.get("hub_damping", 0.0)))
+                   predict_steps=predict_steps, **law,
+                   test_bed_prediction=link_modes if on_link else 0)
 
 
 @dataclass(frozen=True)
@@ -435,15 +459,24 @@ def observer_block(h: float, poles: Sequence[complex] = DEFAULT_POLES,
 def controller_block(h: float, lam: float = 40.0, predict_steps: int = 0,
                      phase: str = "boundary-layer", coupling_scale: float = 1.0,
                      modal_damping: float = 0.0, hub_damping: float = 0.0,
-                     lag_correction: bool = False) -> Block:
+                     lag_correction: bool = False, test_bed_prediction: int = 0) -> Block:
     """The law in ``phase``; inputs the four states, output ``tau``. ``lag_correction``
     (with ``predict_steps = 1``): with the correction, its gain designed on the law
-    inside the boundary layer whatever the phase (as the controllers do)."""
+    inside the boundary layer whatever the phase (as the controllers do).
+    ``test_bed_prediction`` (1 or 2, with ``predict_steps = 1``): the prediction on the
+    test bed with that many modes, state the predictor's prior ``z_k``: ``tau_k = K C
+    z_k``, ``z_(k+1) = Ad (z_k + M (u_k - C z_k)) + Bd tau_k``."""
     gain = law_gain(lam, phase, None, coupling_scale, modal_damping, hub_damping)[None, :]
     inputs, outputs = ("theta", "q1", "theta_dot", "q1_dot"), ("tau",)
     if predict_steps == 0:
         return Block(np.zeros((0, 0)), np.zeros((0, 4)), np.zeros((1, 0)), gain, inputs,
                      outputs)
+    if test_bed_prediction:
+        predictor = LinkStatePredictor(test_bed_prediction, h)
+        ad, bd, pick, m = predictor.ad, predictor.bd, predictor.c, predictor.gain
+        law = gain @ pick
+        a = ad @ (np.eye(len(ad)) - m @ pick) + np.outer(bd, law[0])
+        return Block(a, ad @ m, law, np.zeros((1, 4)), inputs, outputs)
     ad, bd = _design_zoh(h)
     if not lag_correction:
         return Block(np.outer(bd, gain), ad, gain, np.zeros((1, 4)), inputs, outputs)
@@ -478,7 +511,8 @@ def _wiring(design: LoopDesign, phase: str, plant: Mapping[str, float] | None = 
                                    design.process_noise),
         "controller": controller_block(design.step, design.lam, design.predict_steps, phase,
                                        design.coupling_scale, design.modal_damping,
-                                       design.hub_damping, design.lag_correction),
+                                       design.hub_damping, design.lag_correction,
+                                       design.test_bed_prediction),
     }
     return blocks, spec.connections
 

@@ -478,7 +478,9 @@ def preset(
         measured = f"{SENSOR_INSTANCE}.theta_measured"
         measured_time = f"{SENSOR_INSTANCE}.measured_time"
     instances["observer"] = {"fmu": "observer", "parameters": {}}
-    instances["controller"] = {"fmu": controller, "parameters": {}}
+    # on the plant's true states, a late controller predicts them on the plant's own model
+    instances["controller"] = {"fmu": controller, "parameters": (
+        {"state_model_modes": plant_modes} if states == "true" else {})}
     # the measurement's time stamp: the observer compensates the lag the master gives
     connections.append({"from": measured_time, "to": "observer.theta_time"})
     connections += [

@@ -195,7 +195,7 @@ def test_export_refuses_an_unvalidated_step_naming_it(cache, tmp_path):
     from flexlink.export import ExportRefusedError
 
     with pytest.raises(ExportRefusedError, match="jacobi") as caught:
-        flexlink.export(tmp_path / "x", step=0.002)
+        flexlink.export(tmp_path / "x", step=0.003)
     assert isinstance(caught.value, ValueError)
     assert not (tmp_path / "x").exists()
     with pytest.raises(ValueError, match=r"^step = 0.0: must be a finite number > 0$"):

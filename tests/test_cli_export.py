@@ -65,7 +65,9 @@ def test_jacobi_export_binds_the_set_validated_for_that_master_and_step(bundle):
     assert result.exit_code == 0, result.output
     assert "Warning" not in result.output
     bound = _bindings(out / "flexlink.ssp")
+    # on true states the controller is told the plant's modes (for its late prediction)
     assert bound == {"plant.n_modes": 2, "observer.communication_step": 1e-3,
+                     "controller.state_model_modes": 2,
                      **{f"observer.{k}": v for k, v in TEST_SET.parameters["observer"].items()}}
     readme = (out / "README.md").read_text()
     assert "is for a **Jacobi** master" in readme
@@ -285,7 +287,8 @@ def test_a_step_then_pass_export_binds_no_master_specific_set(fmu_cache, tmp_pat
                                        "--states", "true"])
     assert result.exit_code == 0, result.output
     assert _bindings(out / "flexlink.ssp") == {"plant.n_modes": 2,
-                                               "observer.communication_step": 1e-3}
+                                               "observer.communication_step": 1e-3,
+                                               "controller.state_model_modes": 2}
     readme = (out / "README.md").read_text()
     assert "is for a **step-then-pass** master" in readme
     assert "for a torque applied a step early" in readme

@@ -183,7 +183,8 @@ def test_the_robust_design_keeps_a_stability_margin_on_the_jacobi_schedule(state
     point of the 5 x 5 grid, of a 9 x 9 one and of the one-mode plant's grid by at least
     3/s (the optimum found: 4.1/s true states, 3.8/s observer); its Gauss-Seidel gains
     and the paper's constants with the Jacobi set are unstable at the soft corner (the
-    second elastic mode, the coupling)."""
+    second elastic mode, the coupling) on the estimates; on true states the Gauss-Seidel
+    gains hold there too, the late controllers predicting on the link itself (3.4/s)."""
     worst, per_point = worst_case_decay(DESIGNS["robust"], states=states, master="jacobi")
     assert len(per_point) == 25
     assert worst > 3.0
@@ -193,8 +194,9 @@ def test_the_robust_design_keeps_a_stability_margin_on_the_jacobi_schedule(state
     assert worst_case_decay(DESIGNS["robust"], states=states, master="jacobi",
                             plant_modes=1)[0] > 3.0
     gauss_seidel_gains = Design("gs", "", DESIGNS["robust"].parameters)
-    assert worst_case_decay(gauss_seidel_gains, states=states, master="jacobi",
-                            points=2)[0] < 0.0
+    gauss_seidel_worst = worst_case_decay(gauss_seidel_gains, states=states, master="jacobi",
+                                          points=2)[0]
+    assert gauss_seidel_worst > 3.0 if states == "true" else gauss_seidel_worst < 0.0
     paper, per_point = worst_case_decay(DESIGNS["paper"], states=states, master="jacobi",
                                         points=2)
     assert paper < 0.0

@@ -125,6 +125,12 @@ def _common_parameters(F3: float) -> tuple[Variable, ...]:
                  "0: the law at the inputs; 1: at the state doStep predicts one step ahead "
                  "(one-mode nominal model, ZOH, the torque held) for masters that delay the "
                  "torque a step", type="Integer", min=min(PREDICT_STEPS), max=max(PREDICT_STEPS)),
+        Variable("state_model_modes", "parameter", 0,
+                 "With stamped state inputs late: the model they are brought to the "
+                 "controller's time on; 0: the design model (one mode, with the lag "
+                 "correction); 1 or 2: the test bed with that many modes, its other modes "
+                 "estimated from the inputs (the plant's true states)", type="Integer",
+                 min=0, max=2),
     )
 
 
@@ -311,10 +317,10 @@ class _ControllerSlave(TableSlave):
             effect = t - lead * h if lead else t
             lag = round((effect - start) / h)
             if lag == 1:  # a Jacobi master's lag: one torque, no list to build
-                x = self.core.state_after(x, (self._torque_at(start + lead * h, h),), h)
+                x = self.core.state_after(x, (self._torque_at(start + lead * h, h),), h, start)
             elif lag > 0:
                 x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)
-                                              for i in range(min(lag, _MAX_LAG))], h)
+                                              for i in range(min(lag, _MAX_LAG))], h, start)
             previous = self._received
             if (lag == 1 and previous is not None and self._lag_applies(h)
                     and abs(start - h - previous[0]) < 0.5 * h):
@@ -402,7 +408,8 @@ class FlexlinkCsmc(_ControllerSlave):
     check_parameters = staticmethod(check_csmc_parameters)
 
     def _make_core(self) -> SlidingModeCore:
-        return SlidingModeCore(self._smc_parameters(), predict_steps=int(self.predict_steps))
+        return SlidingModeCore(self._smc_parameters(), predict_steps=int(self.predict_steps),
+                               state_model_modes=int(self.state_model_modes))
 
 
 class FlexlinkFsmc(_ControllerSlave):
@@ -429,7 +436,8 @@ class FlexlinkFsmc(_ControllerSlave):
         alpha_fis = default_alpha_fis(centres, zero, large)
         v2 = V2Settings(enabled=bool(self.v2_enabled), window=int(self.v2_window))
         return SlidingModeCore(self._smc_parameters(), eta_fis=eta_fis, alpha_fis=alpha_fis,
-                               v2=v2, predict_steps=int(self.predict_steps))
+                               v2=v2, predict_steps=int(self.predict_steps),
+                               state_model_modes=int(self.state_model_modes))
 
     def _write(self, out) -> None:
         self.tau, self.s, self.phi = out.tau, out.s, out.phi

@@ -55,6 +55,7 @@ from typing import NamedTuple
 
 from ...nominal import DesignModel, ZohPredictor, lag_correction, law_gain
 from .fuzzy import MamdaniFis
+from .late_states import LinkStatePredictor, link_prediction_used
 
 __all__ = [
     "SmcParameters",
@@ -335,8 +336,12 @@ class SlidingModeCore:
         alpha_fis: MamdaniFis | None = None,
         v2: V2Settings | None = None,
         predict_steps: int = 0,
+        state_model_modes: int = 0,
     ) -> None:
         params.validate()
+        if isinstance(state_model_modes, bool) or state_model_modes not in (0, 1, 2):
+            raise ValueError(f"state_model_modes = {state_model_modes!r}: allowed are 0 (the "
+                             "design model), 1 and 2 (the test bed with that many modes)")
         v2 = v2 or V2Settings()
         v2.validate()
         if isinstance(predict_steps, bool) or predict_steps not in PREDICT_STEPS:
@@ -364,6 +369,10 @@ class SlidingModeCore:
         self.predicted: tuple[float, float, float, float] | None = None
         #: The lag correction's rows per step size (see :meth:`_lag_rows`).
         self._lag_gains: dict[float, tuple] = {}
+        #: The model late state inputs are predicted on: 0, the design model; 1 or 2, the
+        #: test bed with that many modes (the plant's true states, :mod:`.late_states`).
+        self.state_model_modes = state_model_modes
+        self._test_bed: dict[float, LinkStatePredictor | None] = {}
 
     def eta_of(self, theta: float) -> float:
         """eta at hub angle ``theta``: constant (CSMC) or from the eta-FIS."""
@@ -422,7 +431,8 @@ class SlidingModeCore:
             raise FloatingPointError(f"the torque became non-finite ({tau!r}) at state {x!r}")
         return ControlOutput(tau, s, phi, eta, alpha, self.w, kbar, k, phi_dot, w_dot, v2_on)
 
-    def state_after(self, x, torques, h: float) -> tuple[float, float, float, float]:
+    def state_after(self, x, torques, h: float,
+                    time: float | None = None) -> tuple[float, float, float, float]:
         """The state ``len(torques)`` steps of ``h`` after ``x``, each torque held over its
         step: how a controller that sees its state inputs that many steps late (the
         master's lag, from their time stamp) brings them to its own time. The one-mode
@@ -430,6 +440,9 @@ class SlidingModeCore:
         ``predict_steps`` prediction); no torques: ``x`` itself."""
         if not torques:
             return x
+        test_bed = self._test_bed_at(h)
+        if test_bed is not None:  # the test bed's own prediction, its other modes estimated
+            return test_bed.state_after(x, math.nan if time is None else time, torques)
         predictor = self._lag_predictor
         if predictor is None:
             predictor = self._lag_predictor = ZohPredictor(self.design)
@@ -447,7 +460,31 @@ class SlidingModeCore:
         """Whether :meth:`lag_torque` can be non-zero at the step ``h``: the design used
         its correction there (else ``g = 0`` and the law at the predicted state stands
         alone, so a caller skips the correction's inputs)."""
-        return any(self._lag_rows(h)[0])
+        return self._test_bed_at(h) is None and any(self._lag_rows(h)[0])
+
+    def _test_bed_at(self, h: float) -> LinkStatePredictor | None:
+        """The test bed's predictor at the step ``h`` where it is used: with
+        ``state_model_modes``, where the design model's late loop (with its correction) is
+        unstable on that test bed and the test bed's own is stable (at 2 ms for the paper's
+        law; decided once per step size)."""
+        if not self.state_model_modes:
+            return None
+        found = self._test_bed.get(h, False)
+        if found is False:
+            # one predictor (one prior) per step to 12 digits: a master counting integer
+            # nanoseconds (libcosim) hands 2 ms as 0.002 and as 0.0019999999999997797
+            step = float(f"{h:.12g}")
+            found = self._test_bed.get(step, False)
+            if found is False:
+                p = self.params
+                gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping,
+                                p.hub_damping)
+                found = (LinkStatePredictor(self.state_model_modes, step)
+                         if link_prediction_used(step, gain, self.state_model_modes,
+                                                 self.design) else None)
+                self._test_bed[step] = found
+            self._test_bed[h] = found
+        return found
 
     def _lag_rows(self, h: float):
         """``(g, g Ad, g Bd)`` for the step ``h`` (plain floats), from the design made

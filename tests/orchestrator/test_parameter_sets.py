@@ -214,6 +214,24 @@ def _assert_within_bands(run, reference_run):
                                                       reference["rms_torque_at_rest"])
 
 
+@pytest.mark.covers("FlexlinkCsmc.state_model_modes=2", "FlexlinkFsmc.state_model_modes=2",
+                    "FlexlinkCsmc.state_model_modes=0", "FlexlinkFsmc.state_model_modes=0")
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_at_2_ms_a_late_controller_on_true_states_holds_on_the_links_own_prediction(
+        runs, all_fmus, controller):
+    """The two-mode plant's true states at 2 ms on Jacobi: told the plant's modes (the
+    preset's ``state_model_modes = 2``) the controller predicts them on the link and the
+    loop holds the bands (above); on the design model (``state_model_modes = 0``) the
+    loop diverges (analysis: radius 1.33)."""
+    loop = (controller, "true", 2)
+    spec = _spec(loop, 2e-3)
+    assert spec.instances["controller"].parameters["state_model_modes"] == 2
+    _assert_within_bands(runs.jacobi(loop, 2e-3, "flexlink"), runs.gauss_seidel(loop, 2e-3))
+    spec.instances["controller"].parameters["state_model_modes"] = 0
+    result = CoSimulation(spec, all_fmus, schedule=Jacobi()).run()
+    assert result.error is not None and "diverged" in str(result.error), result.error
+
+
 #: Behind the 12-bit encoder at 0.5 ms (at 1 ms the four observer loops are 2.05-2.3x
 #: the Gauss-Seidel loops' torque at rest, which is the ideal sensor's, just outside the
 #: band; studies/master_lag.py).
