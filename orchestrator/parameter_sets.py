@@ -181,14 +181,6 @@ def sensor_measurement_model(spec: SystemSpec, roles: dict[str, str]) -> dict[st
     return {"measurement_resolution": resolution(counts), "measurement_noise_std": float(noise)}
 
 
-def _reads_estimates(spec: SystemSpec, roles: Mapping[str, str]) -> bool:
-    """Whether the controller's states are the observer's estimates."""
-    if "controller" not in roles:
-        return False
-    return any(c.target_instance == roles["controller"]
-               and c.source_instance == roles.get("observer") for c in spec.connections)
-
-
 #: The Luenberger kind's error poles (observer FMU parameters).
 _LUENBERGER_POLES = ("flex_pole_re", "flex_pole_im", "rigid_pole_1", "rigid_pole_2")
 
@@ -224,11 +216,10 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
     ``communication_step`` to the experiment's step (its gain at the start) and, behind
     a sensor, the observer's kind (:data:`SENSOR_OBSERVER_KIND` unless given or the set
     binds the observer's Luenberger poles), a Kalman observer's measurement model
-    from the encoder's parameters (:func:`sensor_measurement_model`) and, for a
-    controller on the estimates, no lag correction (``lag_correction = false``, with a set
-    for a master other than Gauss-Seidel: on a lagging master it would feed the
-    estimates' quantisation back, 7.5-9.1 N m rms torque at rest against 0.28 on
-    Gauss-Seidel, CSMC, 12-bit encoder, 1 ms).
+    from the encoder's parameters (:func:`sensor_measurement_model`). (A controller on
+    the estimates keeps its lag correction behind an encoder: the Kalman observer does
+    not correct a prediction within the count read, so the correction feeds no
+    quantisation back.)
 
     Parameters already given in ``spec`` win over the set (a user's explicit choice),
     and an observer given Luenberger poles (by a design or the user) keeps the
@@ -269,9 +260,6 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
         wanted["observer", "communication_step"] = (spec.step, "step")
         wanted.update({("observer", name): (value, "sensor")
                        for name, value in sensor_measurement_model(spec, roles).items()})
-        lagging = parameter_set is not None and parameter_set.master != "gauss-seidel"
-        if lagging and "sensor" in roles and _reads_estimates(spec, roles):
-            wanted["controller", "lag_correction"] = (False, "sensor")
     if parameter_set is not None:
         chosen = (parameter_set.parameters if wires_time_stamps(spec, roles)
                   else parameter_set.loop_parameters())

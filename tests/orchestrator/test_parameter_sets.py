@@ -144,19 +144,18 @@ def test_bind_set_records_every_value_it_sets_and_what_set_it():
     step = [b for b in made if b.option == "--step 0.001"]
     assert [(b.parameter, b.value) for b in step] == [("communication_step", PAPERS_STEP)]
     assert [b.parameter for b in made if b.option == "--sensor encoder"] == [
-        "kind", "measurement_resolution", "measurement_noise_std", "lag_correction"]
+        "kind", "measurement_resolution", "measurement_noise_std"]
 
 
-@pytest.mark.parametrize(("states", "master", "bound"), [
-    ("observer", "jacobi", False),       # the estimates' counts would be fed back
-    ("true", "jacobi", None),            # the plant's states: no quantisation in them
-    ("observer", "gauss-seidel", None),  # no lag: nothing to correct
-])
-def test_behind_an_encoder_a_lagging_controller_on_the_estimates_corrects_no_lag(
-        states, master, bound):
+@pytest.mark.parametrize(("states", "master"), [("observer", "jacobi"), ("true", "jacobi"),
+                                               ("observer", "gauss-seidel")])
+def test_behind_an_encoder_a_lagging_controller_keeps_its_lag_correction(states, master):
+    """Behind an encoder the set binds no ``lag_correction``: the FMU's default (on) runs.
+    With the Kalman observer's dead zone the correction feeds no count back (before it,
+    7.5-9.1 N m at rest on the CSMC; the encoder test below holds the bands with it)."""
     spec = preset("csmc", states, 2, PAPERS_STEP, STOP, "encoder")
     bind_set(spec, roles_of(spec), validated_set(master, PAPERS_STEP))
-    assert spec.instances["controller"].parameters.get("lag_correction") is bound
+    assert "lag_correction" not in spec.instances["controller"].parameters
 
 
 def test_without_a_sensor_the_observer_kind_is_the_fmus_default():
@@ -232,21 +231,21 @@ def test_at_2_ms_a_late_controller_on_true_states_holds_on_the_links_own_predict
     assert result.error is not None and "diverged" in str(result.error), result.error
 
 
-#: Behind the 12-bit encoder at 0.5 ms (at 1 ms the four observer loops are 2.05-2.3x
-#: the Gauss-Seidel loops' torque at rest, which is the ideal sensor's, just outside the
-#: band; studies/master_lag.py).
-ENCODER_STEP = 0.5e-3
+ENCODER_CASES = [(step, loop) for step in JACOBI_STEPS for loop in LOOPS]
 
 
-@pytest.mark.parametrize("loop", LOOPS, ids=["-".join(map(str, lp)) for lp in LOOPS])
-def test_behind_the_12_bit_encoder_jacobi_runs_the_loop_as_gauss_seidel_does(runs, loop):
+@pytest.mark.parametrize(("step", "loop"), ENCODER_CASES,
+                         ids=[f"{s * 1e3:g}ms-{'-'.join(map(str, lp))}" for s, lp in ENCODER_CASES])
+def test_behind_the_12_bit_encoder_jacobi_runs_the_loop_as_gauss_seidel_does(runs, step, loop):
     """The Kalman observer does not correct a prediction within the count the encoder
-    reads (``KalmanCore``'s dead zone): without it the filter chased the rounding error
-    near rest, and 4 of these 8 loops missed (the Gauss-Seidel observer loops kept a
-    limit cycle at rest 2.5-20 times the Jacobi ones')."""
-    _assert_within_bands(runs.jacobi(loop, ENCODER_STEP, "flexlink", "encoder"),
-                         runs.gauss_seidel(loop, ENCODER_STEP, "encoder"))
-    spec = _spec(loop, ENCODER_STEP, "encoder")
+    reads (``KalmanCore``'s dead zone), and the late controllers keep their lag
+    correction: without the dead zone the filter chased the rounding error near rest and
+    4 of the 8 loops missed at 0.5 ms (the Gauss-Seidel observer loops kept a limit cycle
+    at rest 2.5-20 times the Jacobi ones'); with it but without the correction the four
+    observer loops at 1 ms kept 2.05-2.3x the Gauss-Seidel rest torque."""
+    _assert_within_bands(runs.jacobi(loop, step, "flexlink", "encoder"),
+                         runs.gauss_seidel(loop, step, "encoder"))
+    spec = _spec(loop, step, "encoder")
     if loop[1] == "observer":  # the observer was told the encoder's count
         assert spec.instances["observer"].parameters["measurement_resolution"] == (
             pytest.approx(2 * math.pi / 4096))
