@@ -258,8 +258,10 @@ def main() -> None:
                      "--stop 5, every host and sensor, no --observer or --controller)")
     table = (load(args.load) if args.load
              else study(args.steps, args.stop, args.sensors, args.hosts, observer, controller))
-    if args.load:
+    if args.load:  # what the file holds: its steps, sensors and hosts
         args.steps = sorted({step for step, *_ in table}, reverse=True)
+        args.sensors = [s for s in SENSORS if any(key[1] == s for key in table)]
+        args.hosts = [h for h in HOSTS if any(key[3] == h for key in table)]
     if args.write_figures:
         written = figures(table, 1e-3)
         written["stop"] = args.stop

@@ -39,3 +39,26 @@ def test_inside_each_band_holds_and_quiet_runs_count_as_equal():
     quiet = {**REFERENCE, "rms_torque_at_rest": 0.01}
     assert study.failures({**quiet, "rms_torque_at_rest": 0.04}, quiet) == []
     assert study.failures({**REFERENCE, "complete": False}, REFERENCE) == ["failed"]
+
+
+def test_a_loaded_table_prints_the_hosts_and_sensors_it_holds(tmp_path, monkeypatch, capsys):
+    """``--load`` of a ``--json`` run of some hosts and one sensor: one table per step with
+    those hosts' columns, the counts from the verdicts stored (a missed criterion counts
+    the loop out), no KeyError for the hosts and sensors the run left out."""
+    import json
+    import sys
+
+    rows = []
+    for i, loop in enumerate(study.LOOPS):
+        for host in ("gauss-seidel", "jacobi"):
+            missed = ["rest"] if host == "jacobi" and i < 3 else []
+            rows.append({"step": 0.002, "sensor": "ideal", "loop": list(loop), "host": host,
+                         "metrics": dict(REFERENCE), "missed": missed})
+    saved = tmp_path / "table.json"
+    saved.write_text(json.dumps(rows) + "\n")
+    monkeypatch.setattr(sys, "argv", ["master_lag.py", "--load", str(saved)])
+    study.main()
+    out = capsys.readouterr().out
+    assert "### step 2 ms, ideal sensor" in out and "encoder sensor" not in out
+    assert "| loop | gauss-seidel | jacobi |" in out
+    assert f"within the bands of the Gauss-Seidel loop: jacobi {len(study.LOOPS) - 3}/8" in out
