@@ -262,7 +262,9 @@ class LoopDesign:
             controller's
             ``lambda``, ``predict_steps``, ``coupling_scale``, ``modal_damping``,
             ``hub_damping`` and ``state_model_modes`` (on true states the plant's
-            modes, as :func:`~flexlink.orchestrator.system.preset` sets it; with
+            modes, as :func:`~flexlink.orchestrator.system.preset` sets it, on a Kalman
+            observer's estimates its model's, as
+            :func:`~flexlink.orchestrator.parameter_sets.bind_set` does; with
             ``predict_steps = 1`` the prediction on the link where the controllers use
             it, :func:`~flexlink.fmus.controllers.late_states.link_prediction_used`).
             Other parameters do not enter the linear loop (the approach reference and
@@ -289,8 +291,12 @@ class LoopDesign:
                "modal_damping": float(controller.get("modal_damping", 0.0)),
                "hub_damping": float(controller.get("hub_damping", 0.0))}
         predict_steps = int(controller.get("predict_steps", 0))
+        # as the preset (true states: the plant's modes) and bind_set (a Kalman observer's
+        # estimates: its model's modes) tell the controllers
+        estimates_model = (model_modes_for(float(step), kalman["model_modes"])
+                           if kalman["observer_kind"] == "kalman" else 0)
         link_modes = int(controller.get("state_model_modes",
-                                        plant_modes if states == "true" else 0))
+                                        plant_modes if states == "true" else estimates_model))
         on_link = bool(predict_steps == 1 and link_modes and link_prediction_used(
             float(step), nominal_law_gain(law["lam"], None, law["coupling_scale"],
                                           law["modal_damping"], law["hub_damping"]),

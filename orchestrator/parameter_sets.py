@@ -278,5 +278,29 @@ def bind_set(spec: SystemSpec, roles: dict[str, str], parameter_set: ParameterSe
         if name not in instance.parameters:
             instance.parameters[name] = value
             made.append(Binding(instance.name, name, value, named[cause]))
+    made += _estimates_model(spec, roles, parameter_set, named)
     spec.bindings.extend(made)
     return made
+
+
+def _estimates_model(spec: SystemSpec, roles: Mapping[str, str],
+                     parameter_set: ParameterSet | None, named: Mapping[str, str]) -> list:
+    """On a lagging master's set, a controller on a Kalman observer's estimates is told the
+    modes of the observer's model (``state_model_modes``): the estimates follow that link,
+    and where the design model's prediction of them one step late fails (1.5 ms), the
+    controller predicts them on it (:mod:`flexlink.fmus.controllers.late_states`)."""
+    if (parameter_set is None or parameter_set.master == "gauss-seidel"
+            or "controller" not in roles or "observer" not in roles
+            or not wires_time_stamps(spec, roles)):  # the prediction of stamped inputs
+        return []
+    observer, controller = spec.instances[roles["observer"]], spec.instances[roles["controller"]]
+    kalman = observer.fmu == "kalman_observer" or observer.parameters.get("kind") == "kalman"
+    reads = any(c.target_instance == controller.name and c.source_instance == observer.name
+                for c in spec.connections)
+    if not (kalman and reads) or "state_model_modes" in controller.parameters:
+        return []
+    from ..fmus.observer.kalman import model_modes_for
+
+    modes = model_modes_for(spec.step, int(observer.parameters.get("model_modes", 0)))
+    controller.parameters["state_model_modes"] = modes
+    return [Binding(controller.name, "state_model_modes", modes, named["set"])]

@@ -451,12 +451,15 @@ def test_the_summary_says_what_ran_and_every_parameter_an_option_bound(fmu_cache
     jacobi = validated_set("jacobi", 1e-3).parameters
     expected = {f"{role}.{k}": v for role, values in jacobi.items() for k, v in values.items()}
     assert expected == {"observer.kind": "kalman"}
+    # and the Kalman model's modes, told the controller on its estimates
+    expected["controller.state_model_modes"] = 2
     bound = [line for line in lines[1:] if line.endswith("(from --master jacobi)")]
     assert [" ".join(line.split()) for line in bound] == [
-        'observer.kind = "kalman" (from --master jacobi)']
+        'observer.kind = "kalman" (from --master jacobi)',
+        "controller.state_model_modes = 2 (from --master jacobi)"]
     assert ("observer.communication_step = 0.001 (from the default step 0.001 s)"
             in [" ".join(line.split()) for line in lines])
-    assert lines[3].startswith("2 % settling time")  # header + 2 bindings, then the metrics
+    assert lines[4].startswith("2 % settling time")  # header + 3 bindings, then the metrics
 
     summary = _summary(out)
     assert {k: summary[k] for k in ("controller", "states", "plant_modes", "sensor",

@@ -109,10 +109,12 @@ def link_late_radius(h: float, gain, modes: int = 2) -> float:
 
 
 def link_prediction_used(h: float, gain, modes: int, design: DesignModel | None = None) -> bool:
-    """Whether a controller on the true states of a link of ``modes`` modes, one step late at
-    the step ``h`` with the law ``gain``, predicts them on the link
-    (:class:`LinkStatePredictor`): where the design model's late loop, with its lag
-    correction (:func:`flexlink.nominal.lag_correction`), is unstable on that link and
-    the link's own prediction makes it stable (the paper's law at 2 ms on two modes)."""
+    """Whether a controller whose state inputs follow a link of ``modes`` modes (its true
+    states, or a Kalman observer's estimates on that link), one step late at the step
+    ``h`` with the law ``gain``, predicts them on the link (:class:`LinkStatePredictor`):
+    where the design model's late loop, with its lag correction
+    (:func:`flexlink.nominal.lag_correction`), is unstable on that link and the link's own
+    prediction takes it closer to the on-time loop (the paper's law at 1.5 and 2 ms on two
+    modes: radius 1.62 -> 1.03 and 1.33 -> 0.991, the on-time loop's own)."""
     late = lag_correction(h, gain, design, LinkParameters(n_modes=modes)).radius
-    return late >= 1.0 and link_late_radius(h, gain, modes) < 1.0
+    return late >= 1.0 and link_late_radius(h, gain, modes) < late

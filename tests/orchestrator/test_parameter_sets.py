@@ -175,11 +175,13 @@ def test_there_is_a_jacobi_set_at_the_papers_step():
 def test_the_set_binds_only_numbers_as_exported():
     """An exported loop sets no String (fmpy's simulate_ssp cannot, CoFmuPy sets every
     parameter as a Real): with the stamps and the Kalman observer FMU, what the set and
-    the step bind is one Real (the preset's own choice is the plant's ``n_modes``)."""
+    the step bind is one Real and one Integer, the Kalman model's modes told the controller
+    (the preset's own choice is the plant's ``n_modes``)."""
     spec = _spec(("fsmc", "observer", 2), PAPERS_STEP)
     assert spec.instances["observer"].fmu == "kalman_observer"
     assert {name: inst.parameters for name, inst in spec.instances.items()
             if inst.parameters} == {"observer": {"communication_step": PAPERS_STEP},
+                                    "controller": {"state_model_modes": 2},
                                     "plant": {"n_modes": 2}}
 
 
@@ -270,3 +272,21 @@ def test_flexlink_jacobi_equals_libcosim(runs, step, loop):
         want = ours.column(name)[1:]
         np.testing.assert_allclose(theirs.column(name)[1:], want, rtol=0,
                                    atol=1e-9 * max(1.0, np.abs(want).max()), err_msg=name)
+
+
+@pytest.mark.parametrize(("master", "step", "kind", "bound"), [
+    ("jacobi", 1e-3, "kalman", 2),      # the Kalman model of two modes below 1.886 ms
+    ("jacobi", 2e-3, "kalman", 1),      # of one above
+    ("gauss-seidel", 1e-3, "kalman", None),   # no lag: nothing to predict
+    ("jacobi", 1e-3, "luenberger", None),     # the design model's estimates: its default
+])
+def test_a_late_controller_on_kalman_estimates_is_told_the_observers_model(
+        master, step, kind, bound):
+    """bind_set tells a controller on a Kalman observer's estimates the modes of the
+    observer's model (kalman.model_modes_for), on a lagging master's set only."""
+    spec = preset("fsmc", "observer", 2, step, STOP)
+    spec.instances["observer"].parameters["kind"] = kind
+    made = bind_set(spec, roles_of(spec), validated_set(master, step))
+    assert spec.instances["controller"].parameters.get("state_model_modes") == bound
+    assert [b.value for b in made if b.parameter == "state_model_modes"] == (
+        [bound] if bound else [])

@@ -35,6 +35,8 @@ def test_python_spelling_names_the_keyword_arguments():
         "observer.communication_step": (1e-3, "the default step 0.001 s"),
         **{f"{role}.{k}": (v, "master='jacobi'") for role, values in jacobi.items()
            for k, v in values.items()},
+        # the Kalman observer's model, told the controller on its estimates
+        "controller.state_model_modes": (2, "master='jacobi'"),
     }
 
 

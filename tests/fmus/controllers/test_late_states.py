@@ -87,27 +87,37 @@ def _core(design: str, modes: int) -> SlidingModeCore:
 
 
 @pytest.mark.parametrize(("design", "h", "modes", "used"), [
-    ("paper", 2e-3, 2, True),    # the design model's late loop diverges (radius 1.33)
-    ("paper", 1e-3, 2, False),   # it holds: the design model and its correction stay
-    ("paper", 2e-3, 1, False),   # the one-mode plant: the design model holds
-    ("robust", 2e-3, 2, False),  # the robust law diverges on the test bed's prediction too
-    ("paper", 2e-3, 0, False),   # not asked for
+    ("paper", 2e-3, 2, True),     # the design model's late loop diverges (radius 1.33)
+    ("paper", 1.5e-3, 2, True),   # 1.62; on the link 1.03, the on-time loop's own
+    ("paper", 1e-3, 2, False),    # it holds: the design model and its correction stay
+    ("paper", 2e-3, 1, False),    # the one-mode plant: the design model holds
+    ("robust", 1e-3, 2, False),   # the robust law: its late loop holds at 1 ms
+    ("robust", 2e-3, 2, True),    # 1.16 on the design model, 1.017 on the link
+    ("paper", 2e-3, 0, False),    # not asked for
 ])
-def test_a_controller_predicts_on_the_test_bed_only_where_that_loop_is_the_stable_one(
+def test_a_controller_predicts_on_the_link_only_where_that_brings_the_late_loop_closer(
         design, h, modes, used):
-    """Where used (the paper's law at 2 ms on the two-mode plant's true states) the loop
-    one step late is stable in both phases of the law, the lag correction is off, and
-    the law's state is the test bed's prediction; elsewhere the design model's."""
+    """Where used the late loop's radius on the link's prediction is below the design
+    model's (independently: flexlink.nominal.lag_correction's), the lag correction is off,
+    and the law's state is the link's prediction; elsewhere the design model's. The
+    paper's law at 2 ms on two modes is then stable in both phases, as on time."""
+    from flexlink.nominal import lag_correction
+
     core = _core(design, modes)
     x, tau = (1.2, 0.003, 0.8, -0.2), 30.0
     got = core.state_after(x, [tau], h, 0.5)
     if used:
         assert not core.lag_applies(h)
         assert got == pytest.approx(LinkStatePredictor(modes, h).state_after(x, 0.5, [tau]))
-        for phase in ("boundary-layer", "reaching"):
-            design_ = LoopDesign(step=h, plant_modes=modes, states="true", predict_steps=1,
-                                 test_bed_prediction=modes)
-            assert analyse(design_, "jacobi", phase).spectral_radius < 1.0
+        p = core.params
+        gain = law_gain(p.lam, None, p.coupling_scale, p.modal_damping, p.hub_damping)
+        late = lag_correction(h, gain, None, LinkParameters(n_modes=modes)).radius
+        assert 1.0 <= late and link_late_radius(h, gain, modes) < late
+        if (design, h) == ("paper", 2e-3):
+            for phase in ("boundary-layer", "reaching"):
+                design_ = LoopDesign(step=h, plant_modes=modes, states="true",
+                                     predict_steps=1, test_bed_prediction=modes)
+                assert analyse(design_, "jacobi", phase).spectral_radius < 1.0
     else:
         from flexlink.nominal import ZohPredictor
 
