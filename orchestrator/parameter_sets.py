@@ -126,13 +126,17 @@ VALIDATED_SETS: tuple[ParameterSet, ...] = (
                                                "bands of the Gauss-Seidel loop"),
     # Jacobi: the loop set (above) at each step it is measured at.
     *(ParameterSet("jacobi", step, _copied(LOOP_SET), _JACOBI_EVIDENCE, _copied(JACOBI_SWITCHES))
-      for step in (0.5e-3, 1e-3, 2e-3)),
+      for step in (0.25e-3, 0.5e-3, 1e-3, 2e-3)),
     # At 2 ms the controllers on the two-mode plant's true states predict them on the link
     # itself (fmus/controllers/late_states.py), where the design model's prediction diverges.
     ParameterSet("step-then-pass", 2e-3, {}, "studies/master_lag.py: all 8 loops within the "
                                              "bands of the Gauss-Seidel loop"),
     ParameterSet("gauss-seidel", 2e-3, {}, "the step limit study (docs/results/studies.md): "
                                            "every loop settles at 2 ms"),
+    ParameterSet("step-then-pass", 0.25e-3, {}, "studies/master_lag.py: all 8 loops within the "
+                                                "bands of the Gauss-Seidel loop"),
+    ParameterSet("gauss-seidel", 0.25e-3, {}, "studies/master_lag.py: the 8 loops' reference "
+                                              "runs settle at 0.25 ms"),
 )
 
 
