@@ -186,8 +186,8 @@ class LoopDesign:
         With ``predict_steps = 1``: 0, the prediction on the design model; 1 or 2, on the
         test bed with that many modes
         (:class:`~flexlink.fmus.controllers.late_states.LinkStatePredictor`, no
-        correction), as the controllers with ``state_model_modes`` use it where it is
-        the stable one.
+        correction), as the controllers with ``state_model_modes`` use it where
+        :func:`~flexlink.fmus.controllers.late_states.link_prediction_used` says so.
     lam : float
         Sliding-surface slope lambda [1/s].
     coupling_scale, modal_damping, hub_damping : float

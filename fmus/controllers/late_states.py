@@ -82,7 +82,7 @@ class LinkStatePredictor:
 
 
 def link_late_loop(h: float, gain, modes: int = 2,
-                       params: LinkParameters | None = None) -> np.ndarray:
+                   params: LinkParameters | None = None) -> np.ndarray:
     """The loop on the test bed's true states with the controller one step late and
     :class:`LinkStatePredictor`: ``tau_k = K C z_k``, ``z_k = Ad (z + M (u - C z))_(k-1) +
     Bd tau_(k-1)``, ``u_k = C p_k`` (the timing of :func:`flexlink.nominal.lag_correction`'s

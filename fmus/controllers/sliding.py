@@ -302,6 +302,14 @@ class ControlOutput(NamedTuple):
     v2_active: bool
 
 
+def _design_step(h: float) -> float:
+    """The step a late controller's designs are made for, to 12 digits: a master that counts
+    time in integer nanoseconds (libcosim) hands 1 ms as 0.0010000000000000002 s and 2 ms
+    as 0.0019999999999997797 s, and the lag correction's iteration moves ``g`` by up to
+    4e-6 for that last bit."""
+    return float(f"{h:.12g}")
+
+
 class SlidingModeCore:
     """CSMC (constant eta) or FSMC (eta-FIS, optional V2 law), sample by sample.
 
@@ -372,7 +380,7 @@ class SlidingModeCore:
         #: The model late state inputs are predicted on: 0, the design model; 1 or 2, the
         #: test bed with that many modes (the plant's true states, :mod:`.late_states`).
         self.state_model_modes = state_model_modes
-        self._test_bed: dict[float, LinkStatePredictor | None] = {}
+        self._link_predictors: dict[float, LinkStatePredictor | None] = {}
 
     def eta_of(self, theta: float) -> float:
         """eta at hub angle ``theta``: constant (CSMC) or from the eta-FIS."""
@@ -440,7 +448,7 @@ class SlidingModeCore:
         ``predict_steps`` prediction); no torques: ``x`` itself."""
         if not torques:
             return x
-        test_bed = self._test_bed_at(h)
+        test_bed = self._link_predictor_at(h)
         if test_bed is not None:  # the test bed's own prediction, its other modes estimated
             return test_bed.state_after(x, math.nan if time is None else time, torques)
         predictor = self._lag_predictor
@@ -460,31 +468,31 @@ class SlidingModeCore:
         """Whether :meth:`lag_torque` can be non-zero at the step ``h``: the design used
         its correction there (else ``g = 0`` and the law at the predicted state stands
         alone, so a caller skips the correction's inputs)."""
-        return self._test_bed_at(h) is None and any(self._lag_rows(h)[0])
+        return self._link_predictor_at(h) is None and any(self._lag_rows(h)[0])
 
-    def _test_bed_at(self, h: float) -> LinkStatePredictor | None:
-        """The test bed's predictor at the step ``h`` where it is used: with
-        ``state_model_modes``, where the design model's late loop (with its correction) is
-        unstable on that test bed and the test bed's own is stable (at 2 ms for the paper's
-        law; decided once per step size)."""
+    def _link_predictor_at(self, h: float) -> LinkStatePredictor | None:
+        """The link's predictor at the step ``h`` where it is used: with
+        ``state_model_modes``, where :func:`.late_states.link_prediction_used` says so (the
+        paper's law at 1.5 and 2 ms on two modes; decided once per step size)."""
         if not self.state_model_modes:
             return None
-        found = self._test_bed.get(h, False)
-        if found is False:
-            # one predictor (one prior) per step to 12 digits: a master counting integer
-            # nanoseconds (libcosim) hands 2 ms as 0.002 and as 0.0019999999999997797
-            step = float(f"{h:.12g}")
-            found = self._test_bed.get(step, False)
+        found = self._link_predictors.get(h, False)
+        if found is False:  # one predictor (one prior) per step to 12 digits
+            step = _design_step(h)
+            found = self._link_predictors.get(step, False)
             if found is False:
-                p = self.params
-                gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping,
-                                p.hub_damping)
                 found = (LinkStatePredictor(self.state_model_modes, step)
-                         if link_prediction_used(step, gain, self.state_model_modes,
-                                                 self.design) else None)
-                self._test_bed[step] = found
-            self._test_bed[h] = found
+                         if link_prediction_used(step, self._linear_gain(),
+                                                 self.state_model_modes, self.design)
+                         else None)
+                self._link_predictors[step] = found
+            self._link_predictors[h] = found
         return found
+
+    def _linear_gain(self):
+        """This law's ``K`` linearised at the set-point (:func:`flexlink.nominal.law_gain`)."""
+        p = self.params
+        return law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping, p.hub_damping)
 
     def _lag_rows(self, h: float):
         """``(g, g Ad, g Bd)`` for the step ``h`` (plain floats), from the design made
@@ -501,12 +509,7 @@ class SlidingModeCore:
         return found
 
     def _lag_key(self, h: float) -> tuple:
-        p = self.params
-        gain = law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping, p.hub_damping)
-        # designed for the step to 12 digits: a master that counts time in integer
-        # nanoseconds (libcosim) hands 1 ms as 0.0010000000000000002 s, and the
-        # design's iteration moves g by up to 4e-6 for that last bit
-        return (float(f"{h:.12g}"), tuple(gain.tolist()), self.design.link.params)
+        return (_design_step(h), tuple(self._linear_gain().tolist()), self.design.link.params)
 
     def design_lag_gain(self, h: float):
         """:func:`flexlink.nominal.lag_correction`'s ``g`` (a numpy array) for this law at

@@ -123,5 +123,5 @@ def test_a_controller_predicts_on_the_link_only_where_that_brings_the_late_loop_
 
         assert got == pytest.approx(ZohPredictor(core.design).predict(x, tau, h))
     # a master counting integer nanoseconds: the same predictor for the same step
-    assert core._test_bed_at(h * (1 + 1e-13)) is core._test_bed_at(h)
+    assert core._link_predictor_at(h * (1 + 1e-13)) is core._link_predictor_at(h)
     assert math.isfinite(got[0])
