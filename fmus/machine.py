@@ -70,6 +70,10 @@ class TableMachine:
         "startTime": 0.0, "stopTime": 5.0, "stepSize": 1e-3}
     #: The numeric core (made by build_core).
     core: Any = None
+    #: ``(value references, getter)`` of the Real list the binary reads at every step.
+    _fast_read: tuple | None = None
+    #: ``(value references, names, feedthrough)`` of the Real inputs it sets at every step.
+    _fast_write: tuple | None = None
     _layout: ClassVar[Layout]
     # set by the binding
     _ALLOWED: ClassVar[dict[str, frozenset[State]]]
@@ -215,7 +219,9 @@ class TableMachine:
     def _do_step_body(self, current_time: float, step_size: float) -> bool:
         if not (math.isfinite(step_size) and step_size > 0.0):
             raise FmuError(f"communication step size = {step_size!r}: must be finite and > 0")
-        if not all(map(math.isfinite, self._layout.read_real_inputs(self))):
+        # One sum for the common case: it is finite only if every input is (a sum that
+        # overflows is checked input by input, and passes).
+        if not math.isfinite(sum(self._layout.read_real_inputs(self))):
             for name in self._layout.real_inputs:
                 value = getattr(self, name)
                 if not math.isfinite(value):
@@ -255,15 +261,55 @@ class TableMachine:
                   out_vrs: list[int] | None) -> list[float] | None:
         """The Real set held by the binary, then the Real get of ``out_vrs``."""
         if vrs is not None:
-            self._set_reals(vrs, values)
-        return None if out_vrs is None else self._get_reals(out_vrs)
+            self._set_held(vrs, values)
+        if out_vrs is None:
+            return None
+        known = self._fast_read
+        if known is not None and self._state is _S and known[0] == out_vrs:
+            # the list read at every step: its plan, without the per-call checks
+            try:
+                if self._stale:
+                    self.refresh_outputs()
+                    self._stale = False
+                return list(map(float, known[1](self)))
+            except BaseException as exc:  # noqa: BLE001 - the guard's, as in fmi_call
+                self._fail(self._get_reals.fmi_call, exc)
+                return [math.nan] * len(out_vrs)
+        result = self._get_reals(out_vrs)
+        getter = self._layout.get_plans["Real"].get(tuple(out_vrs))
+        if getter is not None:  # a valid list: the next get of it takes the short way
+            self._fast_read = (list(out_vrs), getter)
+        return result
 
     def _fast_step(self, vrs: list[int] | None, values: list[float] | None,
                    current_time: float, step_size: float) -> bool:
         """The Real set held by the binary, then the step."""
         if vrs is not None:
-            self._set_reals(vrs, values)
+            self._set_held(vrs, values)
         return self._step_entry(current_time, step_size)
+
+    def _set_held(self, vrs: list[int], values: list[float]) -> None:
+        """``fmi2SetReal`` of the values the binary held (Python floats it made).
+
+        The list of inputs a master sets at every step is checked once, by the guarded
+        call; after that, in step complete, it is set as that call sets it (the
+        outputs stale if one of them is direct feedthrough, ``on_inputs_changed``)
+        without the guard's lookups and conversions."""
+        known = self._fast_write
+        if known is not None and self._state is _S and known[0] == vrs:
+            names = known[1]
+            try:
+                self.__dict__.update(zip(names, values))  # noqa: B905 - lengths checked once
+                if known[2]:
+                    self._stale = True
+                self.on_inputs_changed(names)
+            except BaseException as exc:  # noqa: BLE001 - the guard's, as in fmi_call
+                self._fail(self._set_reals.fmi_call, exc)
+            return
+        self._set_reals(vrs, values)
+        plan = self._layout.set_plans["Real"].get(tuple(vrs))
+        if plan is not None and plan.inputs_only and len(plan.names) == len(values):
+            self._fast_write = (list(vrs), list(plan.names), plan.feedthrough)
 
     # -------------------------------------------------------- variables
     def _not_settable(self, type_name: str, vr: int, name: str | None, value: Any) -> None:

@@ -313,7 +313,7 @@ class KalmanCore:
         """Predict ``h`` ahead with ``tau`` held; the next correction is a start-up one
         if ``startup``."""
         ad, bd, qd, gain = self.matrices(h)
-        self.prior = ad @ self.estimate + bd * tau
+        self.prior = ad.dot(self.estimate) + bd * tau  # (ndarray.dot: a third of @'s call)
         if startup:
             self._p_prior = ad @ self._p_post @ ad.T + qd
         self._startup = startup

@@ -151,7 +151,7 @@ class LuenbergerCore:
         """Predict ``h`` ahead from the current estimate with ``tau`` held; the next
         correction uses the start-up gain if ``startup``, else the robust one."""
         ad, bd, gain = self.matrices(h)
-        self.prior = ad @ self.estimate + bd * tau
+        self.prior = ad.dot(self.estimate) + bd * tau  # (ndarray.dot: a third of @'s call)
         self._gain = self.startup_gain(h) if startup else gain
         return self.prior
 
