@@ -29,6 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .fmus.matrix_exponential import expm
+from .fmus.step_size import per_step
 from .physics import LinkModel, LinkParameters
 
 __all__ = ["DesignModel", "g_hat_r1", "g_hat_r2", "linearise", "zoh", "ZohPredictor",
@@ -147,15 +148,18 @@ class ZohPredictor:
         """``(Ad, Bd)`` for the step ``h``."""
         found = self._cache.get(h)
         if found is None:
-            found = self._cache[h] = zoh(self.a, self.b, h)
+            found = per_step(self._cache, h, lambda step: zoh(self.a, self.b, step))
         return found
+
+    def _make_rows(self, h: float) -> tuple[tuple[float, ...], ...]:
+        ad, bd = self.matrices(h)
+        return tuple((*ad[i].tolist(), float(bd[i])) for i in range(4))
 
     def predict(self, x, tau: float, h: float) -> tuple[float, float, float, float]:
         """The state ``h`` after ``x = (theta, q1, theta_dot, q1_dot)`` with ``tau`` held."""
         rows = self._rows.get(h)
         if rows is None:
-            ad, bd = self.matrices(h)
-            rows = self._rows[h] = tuple((*ad[i].tolist(), float(bd[i])) for i in range(4))
+            rows = per_step(self._rows, h, self._make_rows)
         # Plain floats: for four states this is several times faster than numpy.
         x0, x1, x2, x3 = x
         (a00, a01, a02, a03, b0), (a10, a11, a12, a13, b1), \

@@ -54,6 +54,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from ...nominal import DesignModel, ZohPredictor, lag_correction, law_gain
+from ..step_size import design_step, per_step
 from .fuzzy import MamdaniFis
 from .late_states import LinkStatePredictor, link_prediction_used
 
@@ -302,14 +303,6 @@ class ControlOutput(NamedTuple):
     v2_active: bool
 
 
-def _design_step(h: float) -> float:
-    """The step a late controller's designs are made for, to 12 digits: a master that counts
-    time in integer nanoseconds (libcosim) hands 1 ms as 0.0010000000000000002 s and 2 ms
-    as 0.0019999999999997797 s, and the lag correction's iteration moves ``g`` by up to
-    4e-6 for that last bit."""
-    return float(f"{h:.12g}")
-
-
 class SlidingModeCore:
     """CSMC (constant eta) or FSMC (eta-FIS, optional V2 law), sample by sample.
 
@@ -478,7 +471,7 @@ class SlidingModeCore:
             return None
         found = self._link_predictors.get(h, False)
         if found is False:  # one predictor (one prior) per step to 12 digits
-            step = _design_step(h)
+            step = design_step(h)
             found = self._link_predictors.get(step, False)
             if found is False:
                 found = (LinkStatePredictor(self.state_model_modes, step)
@@ -499,17 +492,19 @@ class SlidingModeCore:
         once per law, design model and step in the process."""
         found = self._lag_gains.get(h)
         if found is None:
-            key = self._lag_key(h)
-            g = _LAG_GAINS.get(key)
-            if g is None:
-                g = _LAG_GAINS[key] = self.design_lag_gain(h)
-            ad, bd = ZohPredictor(self.design).matrices(h)
-            found = self._lag_gains[h] = (tuple(g.tolist()), tuple((g @ ad).tolist()),
-                                          float(g @ bd))
+            found = per_step(self._lag_gains, h, self._make_lag_rows)
         return found
 
+    def _make_lag_rows(self, h: float):
+        key = self._lag_key(h)
+        g = _LAG_GAINS.get(key)
+        if g is None:
+            g = _LAG_GAINS[key] = self.design_lag_gain(h)
+        ad, bd = ZohPredictor(self.design).matrices(h)
+        return tuple(g.tolist()), tuple((g @ ad).tolist()), float(g @ bd)
+
     def _lag_key(self, h: float) -> tuple:
-        return (_design_step(h), tuple(self._linear_gain().tolist()), self.design.link.params)
+        return (design_step(h), tuple(self._linear_gain().tolist()), self.design.link.params)
 
     def design_lag_gain(self, h: float):
         """:func:`flexlink.nominal.lag_correction`'s ``g`` (a numpy array) for this law at

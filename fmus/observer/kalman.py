@@ -77,6 +77,7 @@ import numpy as np
 from ...nominal import zoh
 from ...physics import LinkModel, LinkParameters
 from ..matrix_exponential import expm
+from ..step_size import per_step
 
 __all__ = ["KalmanCore", "model_modes_for", "nyquist_step", "measurement_variance",
            "process_noise_covariances", "riccati_doubling", "steady_state_gain"]
@@ -264,12 +265,15 @@ class KalmanCore:
         """``(Ad, Bd, Qd, M)`` for the step ``h`` (computed once per step size)."""
         found = self._cache.get(h)
         if found is None:
-            ad, bd = zoh(self.a, self.b, h)
-            q_hub, q_modal = process_noise_covariances(self.a, h)
-            qd = self.noise[0] * q_hub + self.noise[1] * q_modal
-            gain, _ = steady_state_gain(ad, self.c, qd, self.r)
-            found = self._cache[h] = (ad, bd, qd, gain)
+            found = per_step(self._cache, h, self._make_matrices)
         return found
+
+    def _make_matrices(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        ad, bd = zoh(self.a, self.b, h)
+        q_hub, q_modal = process_noise_covariances(self.a, h)
+        qd = self.noise[0] * q_hub + self.noise[1] * q_modal
+        gain, _ = steady_state_gain(ad, self.c, qd, self.r)
+        return ad, bd, qd, gain
 
     def error_matrix(self, h: float) -> np.ndarray:
         """``(I - M C) Ad``: the steady-state error dynamics per sample."""

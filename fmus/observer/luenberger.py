@@ -56,6 +56,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...nominal import DesignModel, ZohPredictor
+from ..step_size import per_step
 from .design import C_THETA, check_poles, place_current_estimator
 
 __all__ = ["LuenbergerCore", "DEFAULT_POLES", "STARTUP_POLES", "STARTUP_TIME", "LEGACY_POLES"]
@@ -118,17 +119,19 @@ class LuenbergerCore:
         """``(Ad, Bd, L)`` for the step ``h`` (computed once per step size)."""
         found = self._cache.get(h)
         if found is None:
-            ad, bd = self.model.matrices(h)
-            gain = place_current_estimator(ad, self.poles, h)
-            found = self._cache[h] = (ad, bd, gain)
+            found = per_step(self._cache, h, self._make_matrices)
         return found
+
+    def _make_matrices(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ad, bd = self.model.matrices(h)
+        return ad, bd, place_current_estimator(ad, self.poles, h)
 
     def startup_gain(self, h: float) -> np.ndarray:
         """``L`` of the start-up poles for the step ``h`` (computed once per step size)."""
         found = self._startup_gains.get(h)
         if found is None:
-            ad = self.matrices(h)[0]
-            found = self._startup_gains[h] = place_current_estimator(ad, self.startup_poles, h)
+            found = per_step(self._startup_gains, h, lambda step: place_current_estimator(
+                self.matrices(step)[0], self.startup_poles, step))
         return found
 
     def _gain_for(self, h: float, startup: bool) -> np.ndarray:

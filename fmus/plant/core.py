@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from ...physics import LinkModel, LinkParameters
+from ..step_size import per_step
 from .integrator import ZohStepper
 from .kernel import PlantKernel, new_buffers
 
@@ -109,7 +110,8 @@ class PlantCore:
         if step is None:
             if len(self._steps) > 64:
                 self._steps.clear()
-            step = self._steps[h] = self._kernel.step_matrices(self.stepper, h)
+            step = per_step(self._steps, h,
+                            lambda s: self._kernel.step_matrices(self.stepper, s))
         if self._kernel.step(self._model, step, tau, self._buffer, self._signals):
             self._diverged(tau, h)
 

@@ -54,6 +54,7 @@ import numpy as np
 
 from ...physics import LinkModel
 from ..matrix_exponential import expm
+from ..step_size import per_step
 
 __all__ = ["ZohStepper", "MAX_INTERNAL_STEP"]
 
@@ -189,12 +190,14 @@ class ZohStepper:
         """
         cached = self._cache.get(h)
         if cached is None:
-            substeps = max(1, math.ceil(h / self.max_internal_step - 1e-9))
-            cached = (_StepMatrices(self._a, h / substeps, self._n), substeps)
             if len(self._cache) > 64:
                 self._cache.clear()
-            self._cache[h] = cached
+            cached = per_step(self._cache, h, self._make_matrices)
         return cached
+
+    def _make_matrices(self, h: float) -> tuple[_StepMatrices, int]:
+        substeps = max(1, math.ceil(h / self.max_internal_step - 1e-9))
+        return _StepMatrices(self._a, h / substeps, self._n), substeps
 
     def step(self, x: np.ndarray, tau: float, h: float) -> np.ndarray:
         """Return the state after ``h`` seconds with torque ``tau`` held.
