@@ -470,7 +470,7 @@ class SlidingModeCore:
         if not self.state_model_modes:
             return None
         found = self._link_predictors.get(h, False)
-        if found is False:  # one predictor (one prior) per step to 12 digits
+        if found is False:  # one predictor (one prior) per design step
             step = design_step(h)
             found = self._link_predictors.get(step, False)
             if found is False:
@@ -508,7 +508,7 @@ class SlidingModeCore:
 
     def design_lag_gain(self, h: float):
         """:func:`flexlink.nominal.lag_correction`'s ``g`` (a numpy array) for this law at
-        the step ``h`` (to 12 digits), designed now (:meth:`lag_gain` keeps it for the
+        the step ``h`` (its design step), designed now (:meth:`lag_gain` keeps it for the
         process)."""
         step, gain, _ = self._lag_key(h)
         return lag_correction(step, gain, self.design).gain

@@ -317,7 +317,9 @@ class KalmanCore:
         """Predict ``h`` ahead with ``tau`` held; the next correction is a start-up one
         if ``startup``."""
         ad, bd, qd, gain = self.matrices(h)
-        self.prior = ad.dot(self.estimate) + bd * tau  # (ndarray.dot: a third of @'s call)
+        # @, not ndarray.dot: dot releases the GIL whatever the size, and in a host that
+        # steps FMUs on several threads (libcosim) each release wakes the others
+        self.prior = ad @ self.estimate + bd * tau
         if startup:
             self._p_prior = ad @ self._p_post @ ad.T + qd
         self._startup = startup

@@ -154,7 +154,9 @@ class LuenbergerCore:
         """Predict ``h`` ahead from the current estimate with ``tau`` held; the next
         correction uses the start-up gain if ``startup``, else the robust one."""
         ad, bd, gain = self.matrices(h)
-        self.prior = ad.dot(self.estimate) + bd * tau  # (ndarray.dot: a third of @'s call)
+        # @, not ndarray.dot: dot releases the GIL whatever the size, and in a host that
+        # steps FMUs on several threads (libcosim) each release wakes the others
+        self.prior = ad @ self.estimate + bd * tau
         self._gain = self.startup_gain(h) if startup else gain
         return self.prior
 

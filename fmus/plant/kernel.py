@@ -102,7 +102,10 @@ class PlantKernel:
 
     def __init__(self, path: str | Path) -> None:
         self.path = str(path)
-        lib = ctypes.CDLL(self.path)
+        # PyDLL: the call keeps the GIL (a microsecond of C that calls no Python); a
+        # CDLL call releases it, and in a host that steps FMUs on several threads
+        # (libcosim) each release wakes the threads waiting for it.
+        lib = ctypes.PyDLL(self.path)
         for name, struct in (("model", _Model), ("step", _Step)):
             size = getattr(lib, f"flexlink_plant_{name}_size")
             size.restype, size.argtypes = ctypes.c_size_t, []

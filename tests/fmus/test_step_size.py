@@ -22,14 +22,17 @@ from flexlink.physics import LinkModel, LinkParameters
 
 #: 1 ms as libcosim hands it at later times (the difference of two float times).
 LAST_BITS = (1e-3, math.nextafter(1e-3, 1.0), math.nextafter(1e-3, 0.0),
-             0.0010000000000000002, 0.0009999999999999998)
+             0.0010000000000000002, 0.0009999999999999998,
+             4.001 - 4.0, 0.0009999999999994458, 1000.001 - 1000.0)
 
 
-def test_the_design_step_is_the_step_to_twelve_digits():
-    assert {design_step(h) for h in LAST_BITS} == {1e-3}
-    # steps that differ in the twelve digits stay apart
-    assert design_step(1.5e-3) == 1.5e-3 != design_step(1.5e-3 + 1e-12)
-    assert design_step(2.5e-4) == 2.5e-4
+def test_the_design_step_is_the_step_to_nine_digits():
+    # the clock's error at 4 s and at 1000 s of simulated time is absorbed
+    assert 1000.001 - 1000.0 != 1e-3 and {design_step(h) for h in LAST_BITS} == {1e-3}
+    # the steps a user gives stay themselves, and apart
+    for step in (2.5e-4, 5e-4, 1.5e-3, 2e-3, 1e-3 / 3):
+        assert math.isclose(design_step(step), step, rel_tol=1e-9)
+    assert design_step(1.5e-3) == 1.5e-3 != design_step(1.5e-3 * (1 + 1e-8))
 
 
 def test_per_step_makes_once_and_remembers_each_step_given():
