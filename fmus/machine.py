@@ -114,7 +114,8 @@ class TableMachine:
         raise NotImplementedError
 
     def on_inputs_changed(self, names: Sequence[str]) -> None:
-        """Check the inputs ``names`` just set, after initialization (raise FmuError)."""
+        """Refuse a non-finite value of the inputs ``names`` just set, after initialization
+        (raise FmuError). Not called for the finite values the binary held."""
 
     def step(self, current_time: float, step_size: float) -> None:
         """Advance the core over one communication step with the inputs held."""
@@ -293,16 +294,15 @@ class TableMachine:
 
         The list of inputs a master sets at every step is checked once, by the guarded
         call; after that, in step complete, it is set as that call sets it (the
-        outputs stale if one of them is direct feedthrough, ``on_inputs_changed``)
-        without the guard's lookups and conversions."""
+        outputs stale if one of them is direct feedthrough) without the guard's
+        lookups and conversions, and without ``on_inputs_changed``: the binary holds
+        only finite values (``can_hold``), which that check passes."""
         known = self._fast_write
         if known is not None and self._state is _S and known[0] == vrs:
-            names = known[1]
-            try:
-                self.__dict__.update(zip(names, values))  # noqa: B905 - lengths checked once
+            try:  # (a signal may arrive here too: nothing crosses the FMI boundary)
+                self.__dict__.update(zip(known[1], values))  # noqa: B905 - lengths checked
                 if known[2]:
                     self._stale = True
-                self.on_inputs_changed(names)
             except BaseException as exc:  # noqa: BLE001 - the guard's, as in fmi_call
                 self._fail(self._set_reals.fmi_call, exc)
             return

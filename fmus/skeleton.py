@@ -36,8 +36,9 @@ class is created). They implement hooks:
     declared as direct feedthrough, a parameter in initialization mode). So
     between two changes it runs once, and ``step`` may reuse what it computed.
 ``on_inputs_changed(names)``
-    Check inputs just set (state step complete only), e.g. refuse a non-finite
-    value at once. Default: nothing.
+    Refuse a non-finite value of the inputs just set, at once (state step complete
+    only). Default: nothing. The values the FMU's binary holds are finite (it holds
+    no other), so they are set without this check.
 ``step(current_time, step_size)``
     Advance the core over one communication step with the inputs held.
 ``check_parameters(values)`` (a static method)
