@@ -300,7 +300,9 @@ class LoopDesign:
         on_link = bool(predict_steps == 1 and link_modes and link_prediction_used(
             float(step), nominal_law_gain(law["lam"], None, law["coupling_scale"],
                                           law["modal_damping"], law["hub_damping"]),
-            link_modes))
+            link_modes, None, nominal_law_gain(law["lam"], None, law["coupling_scale"],
+                                               law["modal_damping"], law["hub_damping"],
+                                               reaching=True)))
         return cls(step=float(step), plant_modes=int(plant_modes), states=states,
                    observer_poles=poles, **kalman,
                    prediction_estimator=bool(observer.get("prediction_estimator", False)),

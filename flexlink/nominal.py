@@ -263,6 +263,32 @@ def _late_loop(plant_a: np.ndarray, plant_b: np.ndarray, out: np.ndarray, gain: 
     return loop
 
 
+def loop_radius(loop: np.ndarray, reaching: bool = False) -> float:
+    """Spectral radius of a loop matrix per sample; ``reaching``: of a loop on the law's
+    reaching phase, whose rigid-body angle mode is exactly 1 (the equivalent control has
+    no angle term) and is left out, as :func:`flexlink.analysis.analyse` leaves it out."""
+    z = np.linalg.eigvals(loop)
+    if reaching:
+        z = np.delete(z, int(np.argmin(np.abs(z - 1.0))))
+    return float(np.abs(z).max())
+
+
+def late_radius(h: float, gain: np.ndarray, correction: np.ndarray,
+                design: DesignModel | None = None, plant: LinkParameters | None = None,
+                reaching: bool = False) -> float:
+    """Spectral radius of the loop on ``plant`` (the test bed, two modes, by default) with
+    the law ``gain`` one step late on the design model's prediction and the lag
+    correction ``correction`` (its ``g``: :func:`lag_correction`'s, designed on the law
+    inside the boundary layer, which the controllers add in both phases); ``reaching``:
+    ``gain`` is the reaching phase's (see :func:`loop_radius`)."""
+    link = LinkModel(plant or LinkParameters(n_modes=2))
+    plant_a, plant_b = zoh(*link.linear_system(), h)
+    ad, bd = zoh(*linearise(design), h)
+    loop = _late_loop(plant_a, plant_b, link.design_states(), np.asarray(gain, dtype=float),
+                      ad, bd, np.asarray(correction, dtype=float))
+    return loop_radius(loop, reaching)
+
+
 def lag_correction(h: float, gain: np.ndarray, design: DesignModel | None = None,
                    plant: LinkParameters | None = None) -> LagCorrection:
     """The gain ``g`` of the correction a one-step-late controller adds to its torque.

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...nominal import DesignModel, lag_correction, zoh
+from ...nominal import DesignModel, lag_correction, late_radius, loop_radius, zoh
 from ...physics import LinkModel, LinkParameters
 from ..observer.kalman import process_noise_covariances, riccati_doubling
 
@@ -103,18 +103,34 @@ def link_late_loop(h: float, gain, modes: int = 2,
     return loop
 
 
-def link_late_radius(h: float, gain, modes: int = 2) -> float:
-    """``max |z|`` of :func:`link_late_loop`: below 1 the late loop is stable."""
-    return float(np.abs(np.linalg.eigvals(link_late_loop(h, gain, modes))).max())
+def link_late_radius(h: float, gain, modes: int = 2, reaching: bool = False) -> float:
+    """``max |z|`` of :func:`link_late_loop`: below 1 the late loop is stable (``reaching``:
+    ``gain`` is the reaching phase's, its rigid-body angle mode left out,
+    :func:`flexlink.nominal.loop_radius`)."""
+    return loop_radius(link_late_loop(h, gain, modes), reaching)
 
 
-def link_prediction_used(h: float, gain, modes: int, design: DesignModel | None = None) -> bool:
+def link_prediction_used(h: float, gain, modes: int, design: DesignModel | None = None,
+                         reaching_gain=None) -> bool:
     """Whether a controller whose state inputs follow a link of ``modes`` modes (its true
     states, or a Kalman observer's estimates on that link), one step late at the step
-    ``h`` with the law ``gain``, predicts them on the link (:class:`LinkStatePredictor`):
-    where the design model's late loop, with its lag correction
-    (:func:`flexlink.nominal.lag_correction`), is unstable on that link and the link's own
-    prediction takes it closer to the on-time loop (the paper's law at 1.5 and 2 ms on two
-    modes: radius 1.62 -> 1.03 and 1.33 -> 0.991, the on-time loop's own)."""
-    late = lag_correction(h, gain, design, LinkParameters(n_modes=modes)).radius
-    return late >= 1.0 and link_late_radius(h, gain, modes) < late
+    ``h`` with the law ``gain``, predicts them on the link (:class:`LinkStatePredictor`).
+
+    Where the design model's late loop, with its lag correction
+    (:func:`flexlink.nominal.lag_correction`), is unstable on that link inside the
+    boundary layer and the link's own prediction takes it closer to the on-time loop (the
+    paper's law at 1.5 and 2 ms on two modes: radius 1.62 -> 1.03 and 1.33 -> 0.991, the
+    on-time loop's own); or, with ``reaching_gain`` (the law's equivalent control alone),
+    where it is stable inside the boundary layer but not in the reaching phase, and the
+    link's prediction keeps the boundary layer stable and takes the reaching phase closer
+    (the paper's law at 1.18-1.24 ms: 1.08 -> 0.977, the boundary layer 0.994 -> 0.992).
+    """
+    plant = LinkParameters(n_modes=modes)
+    correction = lag_correction(h, gain, design, plant)
+    late, on_link = correction.radius, link_late_radius(h, gain, modes)
+    if late >= 1.0:
+        return on_link < late
+    if reaching_gain is None or on_link >= 1.0:
+        return False
+    late = late_radius(h, reaching_gain, correction.gain, design, plant, reaching=True)
+    return late >= 1.0 and link_late_radius(h, reaching_gain, modes, reaching=True) < late

@@ -476,16 +476,19 @@ class SlidingModeCore:
             if found is False:
                 found = (LinkStatePredictor(self.state_model_modes, step)
                          if link_prediction_used(step, self._linear_gain(),
-                                                 self.state_model_modes, self.design)
+                                                 self.state_model_modes, self.design,
+                                                 self._linear_gain(reaching=True))
                          else None)
                 self._link_predictors[step] = found
             self._link_predictors[h] = found
         return found
 
-    def _linear_gain(self):
-        """This law's ``K`` linearised at the set-point (:func:`flexlink.nominal.law_gain`)."""
+    def _linear_gain(self, reaching: bool = False):
+        """This law's ``K`` linearised at the set-point (:func:`flexlink.nominal.law_gain`),
+        inside the boundary layer or in the reaching phase."""
         p = self.params
-        return law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping, p.hub_damping)
+        return law_gain(p.lam, self.design, p.coupling_scale, p.modal_damping, p.hub_damping,
+                        reaching=reaching)
 
     def _lag_rows(self, h: float):
         """``(g, g Ad, g Bd)`` for the step ``h`` (plain floats), from the design made

@@ -125,3 +125,25 @@ def test_a_controller_predicts_on_the_link_only_where_that_brings_the_late_loop_
     # a master counting integer nanoseconds: the same predictor for the same step
     assert core._link_predictor_at(h * (1 + 1e-13)) is core._link_predictor_at(h)
     assert math.isfinite(got[0])
+
+
+@pytest.mark.parametrize("h", [1.18e-3, 1.2e-3, 1.24e-3])
+def test_where_only_the_reaching_phase_is_unstable_late_the_controller_predicts_on_the_link(h):
+    """The paper's law on two modes, one step late on the design model's prediction: stable
+    inside the boundary layer but not in the reaching phase at 1.18-1.24 ms (the analysis'
+    loops, independently of the decision); the controller then predicts on the link, and
+    the late loop is stable in both phases."""
+    on_design_model = LoopDesign(step=h, plant_modes=2, states="true", predict_steps=1)
+    assert analyse(on_design_model, "jacobi", "boundary-layer").spectral_radius < 1.0
+    assert analyse(on_design_model, "jacobi", "reaching").spectral_radius > 1.0
+    core = _core("paper", 2)
+    x, tau = (1.2, 0.003, 0.8, -0.2), 30.0
+    assert core.state_after(x, [tau], h, 0.5) == pytest.approx(
+        LinkStatePredictor(2, h).state_after(x, 0.5, [tau]))
+    on_link = LoopDesign(step=h, plant_modes=2, states="true", predict_steps=1,
+                         test_bed_prediction=2)
+    for phase in ("boundary-layer", "reaching"):
+        assert analyse(on_link, "jacobi", phase).spectral_radius < 1.0
+    # the decision is the analysis': its loop from the FMU parameters predicts on the link
+    assert LoopDesign.from_parameters(h, 2, "true", {"controller": {
+        "predict_steps": 1}}).test_bed_prediction == 2
