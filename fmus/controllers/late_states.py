@@ -127,10 +127,10 @@ def link_prediction_used(h: float, gain, modes: int, design: DesignModel | None 
     """
     plant = LinkParameters(n_modes=modes)
     correction = lag_correction(h, gain, design, plant)
-    late, on_link = correction.radius, link_late_radius(h, gain, modes)
-    if late >= 1.0:
-        return on_link < late
-    if reaching_gain is None or on_link >= 1.0:
+    if correction.radius >= 1.0:
+        return link_late_radius(h, gain, modes) < correction.radius
+    if reaching_gain is None:
         return False
     late = late_radius(h, reaching_gain, correction.gain, design, plant, reaching=True)
-    return late >= 1.0 and link_late_radius(h, reaching_gain, modes, reaching=True) < late
+    return (late >= 1.0 and link_late_radius(h, gain, modes) < 1.0
+            and link_late_radius(h, reaching_gain, modes, reaching=True) < late)
