@@ -49,6 +49,8 @@ CLUSTER_TIMEOUT = 60.0
 
 #: How often the engine asks the scheduler for its workers [s].
 _WATCH_INTERVAL = 1.0
+#: How long the sweep's end waits for the scheduler's last answer [s].
+_LAST_LOOK = 0.5
 
 
 #: The longest handshake a scheduler sends (Dask's is about 100 bytes) [bytes].
@@ -372,6 +374,20 @@ class ClusterWatch:
             return (f"no worker on the cluster at {self.address} for {self.timeout:g} s "
                     "(--cluster-timeout): its workers were lost or never came")
         return None
+
+    def last_look(self, wait: float = _LAST_LOOK) -> None:
+        """One more answer at the end, waited for up to ``wait`` seconds: a worker lost and
+        replaced between two looks (points faster than :data:`_WATCH_INTERVAL`) is said
+        and counted all the same."""
+        if self.pending is None:
+            self._ask()
+        if self.pending is None:
+            return
+        try:
+            self._answer(self.pending.result(timeout=wait))
+        except Exception:  # noqa: BLE001, S110 - unanswered: nothing more to say
+            pass
+        self.pending = None
 
     def close(self) -> None:
         if self.pending is not None:

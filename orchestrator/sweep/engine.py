@@ -335,6 +335,8 @@ class _Session:
                     self.meter.tick()
         finally:
             self.timing["run_time"] = time.perf_counter() - started
+            if not stop:
+                watch.last_look()
             self.lost_workers = watch.lost
             watch.close()
             if futures and client.status == "running":
