@@ -12,13 +12,12 @@ Each set names parameters by role (``plant``, ``observer``, ``controller``), not
 by instance, and says why it is valid. :mod:`flexlink.analysis` shows each one
 stable near the set-point on both plants (``tests/test_analysis.py``).
 
-Steps without a Jacobi set: 0.5 ms (the defaults settle the observer loops 17 %
-late, the controllers' prediction alone 25 % late; with both predictions, of 390
-observer pole sets tried (flexible pair 200-500 rad/s, zeta 0.3-0.7, six rigid
-pairs) most are unstable or overshoot the peak band by far through the switch-on
-kick, and the one isolated point within it over the first 0.3 s is not validated),
-2 ms (the analysis finds no observer poles that keep both phases of the law stable
-with both predictions: one marginal point, radius 0.99996, in a grid of 8190).
+A set holds at one step or over a range of steps (every step of it: the analysis on a
+grid of the range, the study and the tests at the steps they ran). No set between 1.4
+and 2 ms: from 1.5 ms the law's own boundary-layer loop on the two-mode plant is
+unstable in the linear analysis, on time as well (at 1.5 ms the loops still settle with
+the residual vibration of the step-limit study; at 1.75 ms they fail on Gauss-Seidel too,
+so no master can hold them there).
 """
 
 from __future__ import annotations
@@ -56,7 +55,7 @@ class ParameterSet:
     master : str
         ``gauss-seidel``, ``jacobi`` or ``step-then-pass``.
     step : float
-        Communication step [s].
+        Communication step [s]: the set's step, or the first of its range.
     parameters : dict
         ``{role: {parameter: value}}`` on top of the FMUs' defaults.
     evidence : str
@@ -65,6 +64,12 @@ class ParameterSet:
         ``{role: {parameter: value}}`` bound too on a system that does not wire the
         time stamps: the switches that give it, on this master, the compensation the
         stamped FMUs make themselves (the predictions of a Jacobi master).
+    up_to : float, optional
+        The last step of the set's range [s]: it holds for every step from ``step`` to
+        this one (the analysis on a grid of the range, the study and the tests at
+        :attr:`measured`). None: at ``step`` alone.
+    measured : tuple of float
+        The steps of the range that the runs measured (the tests run each).
     """
 
     master: str
@@ -72,6 +77,26 @@ class ParameterSet:
     parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
     evidence: str = ""
     unstamped: dict[str, dict[str, Any]] = field(default_factory=dict)
+    up_to: float | None = None
+    measured: tuple[float, ...] = ()
+
+    def covers(self, step: float) -> bool:
+        """Whether the set holds at ``step`` (its range, or its step, to 1e-9 relative)."""
+        if math.isclose(self.step, step, rel_tol=1e-9):
+            return True
+        top = self.up_to if self.up_to is not None else self.step
+        return self.step <= step <= top or math.isclose(top, step, rel_tol=1e-9)
+
+    @property
+    def steps_measured(self) -> tuple[float, ...]:
+        """:attr:`measured`, or the set's step."""
+        return self.measured or (self.step,)
+
+    def steps_text(self) -> str:
+        """``0.00025-0.0014 s`` for a range, ``0.002 s`` for one step."""
+        if self.up_to is None:
+            return f"{self.step:g} s"
+        return f"{self.step:g}-{self.up_to:g} s"
 
     def loop_parameters(self) -> dict[str, dict[str, Any]]:
         """``{role: {parameter: value}}`` of the loop the FMUs run with the set on its
@@ -110,51 +135,63 @@ def _copied(parameters: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, 
     return {role: dict(values) for role, values in parameters.items()}
 
 
-#: Every validated set. Gauss-Seidel runs the FMUs' defaults.
+#: The range of steps below 2 ms where every set holds: every loop is stable in both
+#: phases of the law on a 0.01 ms grid of it (flexlink.analysis; from 1.5 ms the law's own
+#: boundary-layer loop on two modes is not, on time as well), and the study holds the 8
+#: loops at each step it ran there (studies/master_lag.py: 0.25, 0.3, 0.5, 0.75, 1, 1.15,
+#: 1.2, 1.25, 1.3 and 1.4 ms, both sensors, flexlink's schedules and libcosim).
+_RANGE = (0.25e-3, 1.4e-3)
+#: The steps of the range the test suite runs (tests/orchestrator/test_parameter_sets.py):
+#: 1.2 ms is where the late controllers predict on the link in the reaching phase.
+_MEASURED = (0.25e-3, 0.5e-3, 1e-3, 1.2e-3)
+_STUDY = ("studies/master_lag.py: all 8 loops within the bands of the Gauss-Seidel loop "
+          "at 0.25, 0.3, 0.5, 0.75, 1, 1.15, 1.2, 1.25, 1.3 and 1.4 ms")
+
+#: Every validated set. Gauss-Seidel and step-then-pass run the FMUs' defaults.
 VALIDATED_SETS: tuple[ParameterSet, ...] = (
-    ParameterSet("gauss-seidel", 1e-3, {},
-                 "the paper's step: tests/test_cli.py, tests/fmus/observer/test_closed_loop.py"),
-    ParameterSet("gauss-seidel", 0.5e-3, {}, "tests/orchestrator/test_master.py"),
+    ParameterSet("gauss-seidel", _RANGE[0], {},
+                 "the paper's step: tests/test_cli.py, tests/fmus/observer/test_closed_loop.py; "
+                 "tests/orchestrator/test_master.py; " + _STUDY + " (the reference runs)",
+                 up_to=_RANGE[1], measured=_MEASURED),
     # Stepped in the order of the feedthrough, each FMU passing its outputs on at once, no
     # connection is late, and the time stamps show the observer its measurement one step
     # early: the loop is the Gauss-Seidel one (bit for bit on true states with the CSMC and
     # with the robust design on the default loop).
-    ParameterSet("step-then-pass", 1e-3, {},
+    ParameterSet("step-then-pass", _RANGE[0], {},
                  "tests/orchestrator/test_schedules.py, tests/orchestrator/test_time_stamps.py; "
-                 "studies/master_lag.py: all 8 loops within the bands of the Gauss-Seidel loop"),
-    ParameterSet("step-then-pass", 0.5e-3, {}, "studies/master_lag.py: all 8 loops within the "
-                                               "bands of the Gauss-Seidel loop"),
-    # Jacobi: the loop set (above) at each step it is measured at.
-    *(ParameterSet("jacobi", step, _copied(LOOP_SET), _JACOBI_EVIDENCE, _copied(JACOBI_SWITCHES))
-      for step in (0.25e-3, 0.5e-3, 1e-3, 2e-3)),
+                 + _STUDY, up_to=_RANGE[1], measured=_MEASURED),
+    # Jacobi: the loop set (above).
+    ParameterSet("jacobi", _RANGE[0], _copied(LOOP_SET), _JACOBI_EVIDENCE,
+                 _copied(JACOBI_SWITCHES), up_to=_RANGE[1], measured=_MEASURED),
     # At 2 ms the controllers on the two-mode plant's true states predict them on the link
     # itself (fmus/controllers/late_states.py), where the design model's prediction diverges.
+    ParameterSet("jacobi", 2e-3, _copied(LOOP_SET), _JACOBI_EVIDENCE, _copied(JACOBI_SWITCHES)),
     ParameterSet("step-then-pass", 2e-3, {}, "studies/master_lag.py: all 8 loops within the "
                                              "bands of the Gauss-Seidel loop"),
     ParameterSet("gauss-seidel", 2e-3, {}, "the step limit study (docs/results/studies.md): "
                                            "every loop settles at 2 ms"),
-    ParameterSet("step-then-pass", 0.25e-3, {}, "studies/master_lag.py: all 8 loops within the "
-                                                "bands of the Gauss-Seidel loop"),
-    ParameterSet("gauss-seidel", 0.25e-3, {}, "studies/master_lag.py: the 8 loops' reference "
-                                              "runs settle at 0.25 ms"),
 )
 
 
 def validated_steps(master: str) -> list[float]:
-    """The steps with a validated set for ``master``, ascending."""
-    return sorted(s.step for s in VALIDATED_SETS if s.master == master)
+    """The steps the sets for ``master`` were measured at (each set's step, or the steps of
+    its range the runs measured), ascending: the steps the tests run."""
+    return sorted(step for s in VALIDATED_SETS if s.master == master
+                  for step in s.steps_measured)
 
 
 def validated_steps_text(master: str) -> str:
-    """``0.0005 s, 0.001 s``: the steps with a validated set for ``master`` (or ``none yet``)."""
-    steps = validated_steps(master)
-    return ", ".join(f"{s:g} s" for s in steps) if steps else "none yet"
+    """``0.00025-0.0014 s, 0.002 s``: where a set is validated for ``master`` (or
+    ``none yet``)."""
+    sets = sorted((s for s in VALIDATED_SETS if s.master == master), key=lambda s: s.step)
+    return ", ".join(s.steps_text() for s in sets) if sets else "none yet"
 
 
 def validated_set(master: str, step: float) -> ParameterSet | None:
-    """The set validated for ``master`` at ``step`` (to 1e-9 relative), or ``None``."""
+    """The set validated for ``master`` at ``step`` (in its range, or at its step to 1e-9
+    relative), or ``None``."""
     for candidate in VALIDATED_SETS:
-        if candidate.master == master and math.isclose(candidate.step, step, rel_tol=1e-9):
+        if candidate.master == master and candidate.covers(step):
             return candidate
     return None
 

@@ -196,16 +196,29 @@ def test_the_kalman_kind_follows_its_fmu_parameters():
 
 
 # ---------------------------------------------------------- the parameter sets
+def _steps_of(parameter_set) -> list[float]:
+    """The set's step, or a 0.05 ms grid of its range with its ends and measured steps."""
+    if parameter_set.up_to is None:
+        return [parameter_set.step]
+    grid = np.arange(parameter_set.step, parameter_set.up_to + 1e-9, 0.05e-3)
+    return sorted({*np.round(grid, 9).tolist(), parameter_set.up_to,
+                   *parameter_set.steps_measured})
+
+
 @pytest.mark.parametrize("parameter_set", VALIDATED_SETS,
-                         ids=[f"{s.master}-{s.step * 1e3:g}ms" for s in VALIDATED_SETS])
+                         ids=[f"{s.master}-{s.steps_text().replace(' ', '')}"
+                              for s in VALIDATED_SETS])
 def test_every_bound_set_is_stable_for_both_plants(parameter_set):
-    """Radius < 1 in both phases of the law, one- and two-mode plant, both state sources."""
-    for modes, states in LOOPS:
-        design = LoopDesign.from_parameters(parameter_set.step, modes, states,
-                                            parameter_set.loop_parameters())
-        for phase in PHASES:
-            result = analyse(design, parameter_set.master, phase)
-            assert result.spectral_radius < 1.0, (modes, states, phase, result)
+    """Radius < 1 in both phases of the law, one- and two-mode plant, both state sources,
+    at every step of the set's range (a 0.05 ms grid)."""
+    for step in _steps_of(parameter_set):
+        assert parameter_set.covers(step)
+        for modes, states in LOOPS:
+            design = LoopDesign.from_parameters(step, modes, states,
+                                                parameter_set.loop_parameters())
+            for phase in PHASES:
+                result = analyse(design, parameter_set.master, phase)
+                assert result.spectral_radius < 1.0, (step, modes, states, phase, result)
 
 
 @pytest.mark.parametrize("states", ["observer", "true"])

@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 from flexlink.fmus.build import FMU_SPECS
 from flexlink.orchestrator import parameter_sets
-from flexlink.orchestrator.parameter_sets import ParameterSet, validated_steps
+from flexlink.orchestrator.parameter_sets import ParameterSet
 
 from flexlink.cli import main
 from flexlink.export import (
@@ -136,9 +136,11 @@ def test_an_unvalidated_master_and_step_is_refused_naming_the_validated_steps(
 
 @pytest.mark.parametrize("master", ["jacobi", "gauss-seidel"])
 def test_the_refusal_lists_the_steps_of_the_real_table(tmp_path, master):
-    """Holds before and after the Jacobi sets land: the message lists the table's steps."""
-    steps = validated_steps(master)
-    listed = ", ".join(f"{s:g} s" for s in steps) if steps else "none yet"
+    """The message lists the table's steps: each set's step, or its range."""
+    sets = sorted((s for s in parameter_sets.VALIDATED_SETS if s.master == master),
+                  key=lambda s: s.step)
+    listed = ", ".join(f"{s.step:g} s" if s.up_to is None else f"{s.step:g}-{s.up_to:g} s"
+                       for s in sets) or "none yet"
     result = CliRunner().invoke(main, ["export", str(tmp_path / "x"), "--master", master,
                                        "--step", "0.0123"])
     assert result.exit_code == 2

@@ -53,8 +53,14 @@ FINAL_BAND = 1e-3  # rad
 REST_FACTOR = 2.0
 
 
+def _stop(step: float) -> float:
+    """A whole number of steps, up to :data:`STOP` (a step that does not divide 5 s ends
+    with a shorter one, which each master takes its own way)."""
+    return round(math.floor(STOP / step + 1e-9) * step, 12)
+
+
 def _spec(loop, step, sensor="ideal"):
-    spec = preset(*loop, step=step, stop=STOP, sensor=sensor)
+    spec = preset(*loop, step=step, stop=_stop(step), sensor=sensor)
     bind_set(spec, roles_of(spec), validated_set("jacobi", step))
     return use_kalman_observer_fmu(spec)
 
@@ -90,7 +96,7 @@ class _Runs:
 
                 ssp = write_ssp(spec, self.fmus, self.tmp.mktemp("ssp") / "loop.ssp")
                 run = simulate_ssp_libcosim if host == "libcosim" else simulate_ssp_fmpy
-                result = run(ssp, step, STOP)
+                result = run(ssp, step, _stop(step))
             self.cache[key] = (result, summarise(result, roles_of(spec), THETA_D))
         return self.cache[key]
 
@@ -200,7 +206,8 @@ def test_jacobi_set_runs_the_papers_loop_as_gauss_seidel_does(runs, step, loop, 
 def _assert_within_bands(run, reference_run):
     (result, summary), (reference_result, reference) = run, reference_run
     assert result.error is None and np.all(np.isfinite(result.values)), result.error
-    assert result.time[-1] == pytest.approx(STOP)
+    assert result.time[-1] == pytest.approx(reference_result.time[-1])
+    assert reference_result.time[-1] > STOP - 2e-3  # a whole number of steps, to 5 s
     settling = summary["settling_time"]
     assert settling is not None, summary
     assert abs(settling / reference["settling_time"] - 1.0) <= SETTLING_BAND, (
