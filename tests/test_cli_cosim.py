@@ -125,14 +125,16 @@ def test_a_signal_mid_run_writes_the_partial_run(fmu_cache, tmp_path, signum, co
 
 def test_ctrl_c_while_the_fmus_load_is_a_clean_interrupted_run(fmu_cache, tmp_path):
     out = tmp_path / "d"
-    proc = _start(fmu_cache, out, "--stop", "5", "--rerun", "off")
+    # 60 s: the signal meets the start-up or the first steps, never a finished run (the
+    # default job's 5 s take about the 0.3 s waited here, start-up included)
+    proc = _start(fmu_cache, out, "--stop", "60", "--rerun", "off")
     time.sleep(0.3)  # imports and FMU loading
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
     assert "Aborted" not in stderr and "Traceback" not in stderr
     summary = _assert_one_consistent_run(out, "interrupted")
-    assert summary["final_time"] is None or summary["final_time"] < 5
+    assert summary["final_time"] is None or summary["final_time"] < 60
 
 
 def test_a_second_signal_does_not_cut_the_results(fmu_cache, tmp_path):
