@@ -259,8 +259,10 @@ class TableMachine:
         return self._layout.real_input_vrs
 
     def _fast_get(self, vrs: list[int] | None, values: list[float] | None,
-                  out_vrs: list[int] | None) -> list[float] | None:
-        """The Real set held by the binary, then the Real get of ``out_vrs``."""
+                  out_vrs: list[int] | None) -> list[float] | tuple | None:
+        """The Real set held by the binary, then the Real get of ``out_vrs`` (a list, or
+        for the list read at every step the outputs' tuple itself: the binary reads each
+        with ``PyFloat_AsDouble``, and the outputs are floats)."""
         if vrs is not None:
             self._set_held(vrs, values)
         if out_vrs is None:
@@ -272,7 +274,7 @@ class TableMachine:
                 if self._stale:
                     self.refresh_outputs()
                     self._stale = False
-                return list(map(float, known[1](self)))
+                return known[1](self)
             except BaseException as exc:  # noqa: BLE001 - the guard's, as in fmi_call
                 self._fail(self._get_reals.fmi_call, exc)
                 return [math.nan] * len(out_vrs)

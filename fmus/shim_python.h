@@ -275,6 +275,8 @@ static struct {
     int (*list_set_slice)(PyObj*, Py_ssize, Py_ssize, PyObj*);
     PyObj* (*tuple_new)(Py_ssize);
     int (*tuple_set)(PyObj*, Py_ssize, PyObj*);
+    Py_ssize (*tuple_size)(PyObj*);
+    PyObj* (*tuple_get)(PyObj*, Py_ssize);     /* borrowed */
     PyObj* (*float_new)(double);
     double (*float_as)(PyObj*);
     PyObj* (*long_new)(unsigned long);
@@ -313,6 +315,7 @@ static int load_python_api(void) {
     PYSYM(list_new, "PyList_New") PYSYM(list_set, "PyList_SetItem") PYSYM(list_get, "PyList_GetItem")
     PYSYM(list_size, "PyList_Size") PYSYM(list_set_slice, "PyList_SetSlice")
     PYSYM(tuple_new, "PyTuple_New") PYSYM(tuple_set, "PyTuple_SetItem")
+    PYSYM(tuple_size, "PyTuple_Size") PYSYM(tuple_get, "PyTuple_GetItem")
     PYSYM(float_new, "PyFloat_FromDouble") PYSYM(float_as, "PyFloat_AsDouble")
     PYSYM(long_new, "PyLong_FromUnsignedLong") PYSYM(long_as, "PyLong_AsLong")
     PYSYM(call, "PyObject_CallObject") PYSYM(getattr, "PyObject_GetAttrString")
@@ -519,14 +522,23 @@ static int fast_get(Shim* s, const ShimVR vr[], size_t n, double v[]) {
     if (!result) return python_failed(s, SHIM_GET_CALL);
     int status = SHIM_OK;
     if (n) {
-        if (py.list_size(result) != (Py_ssize)n) {
+        /* a tuple from the short way of a list read at every step, a list otherwise */
+        Py_ssize size = py.tuple_size(result);
+        int tuple = size >= 0;
+        if (!tuple) {
+            py.err_clear();
+            size = py.list_size(result);
+        }
+        if (size != (Py_ssize)n) {
             py.decref(result);
             if (py.err_occurred()) py.err_clear();
             shim_say(s, SHIM_FATAL, "logStatusFatal",
                      SHIM_GET_CALL ": the slave returned a list of the wrong length");
             return SHIM_FATAL;
         }
-        for (size_t i = 0; i < n; i++) v[i] = py.float_as(py.list_get(result, (Py_ssize)i));
+        for (size_t i = 0; i < n; i++)
+            v[i] = py.float_as(tuple ? py.tuple_get(result, (Py_ssize)i)
+                                     : py.list_get(result, (Py_ssize)i));
         if (py.err_occurred()) {
             py.decref(result);
             return python_failed(s, SHIM_GET_CALL);
