@@ -317,7 +317,7 @@ class _ControllerSlave(TableSlave):
             effect = t - lead * h if lead else t
             lag = round((effect - start) / h)
             if lag == 1:  # a Jacobi master's lag: one torque, no list to build
-                x = self.core.state_after(x, (self._torque_at(start + lead * h, h),), h, start)
+                x = self.core.state_after_one(x, self._torque_at(start + lead * h, h), h, start)
             elif lag > 0:
                 x = self.core.state_after(x, [self._torque_at(start + (i + lead) * h, h)
                                               for i in range(min(lag, _MAX_LAG))], h, start)

@@ -441,15 +441,29 @@ class SlidingModeCore:
         ``predict_steps`` prediction); no torques: ``x`` itself."""
         if not torques:
             return x
-        test_bed = self._link_predictor_at(h)
+        test_bed = self._link_predictor_at(h) if self.state_model_modes else None
         if test_bed is not None:  # the test bed's own prediction, its other modes estimated
             return test_bed.state_after(x, math.nan if time is None else time, torques)
+        predict = self._design_predictor().predict
+        for tau in torques:
+            x = predict(x, tau, h)
+        return x
+
+    def state_after_one(self, x, tau: float, h: float,
+                        time: float | None = None) -> tuple[float, float, float, float]:
+        """``state_after(x, (tau,), h, time)``: one step of lag (a Jacobi master's), the
+        per-step case, without building the sequence."""
+        test_bed = self._link_predictor_at(h) if self.state_model_modes else None
+        if test_bed is not None:
+            return test_bed.state_after(x, math.nan if time is None else time, (tau,))
+        return self._design_predictor().predict(x, tau, h)
+
+    def _design_predictor(self) -> ZohPredictor:
+        """The design model's prediction over a late step (made at its first use)."""
         predictor = self._lag_predictor
         if predictor is None:
             predictor = self._lag_predictor = ZohPredictor(self.design)
-        for tau in torques:
-            x = predictor.predict(x, tau, h)
-        return x
+        return predictor
 
     def lag_gain(self, h: float) -> tuple[float, float, float, float]:
         """The gain ``g`` of :meth:`lag_torque` for the step ``h``, designed on first use

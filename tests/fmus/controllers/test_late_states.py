@@ -147,3 +147,16 @@ def test_where_only_the_reaching_phase_is_unstable_late_the_controller_predicts_
     # the decision is the analysis': its loop from the FMU parameters predicts on the link
     assert LoopDesign.from_parameters(h, 2, "true", {"controller": {
         "predict_steps": 1}}).test_bed_prediction == 2
+
+
+@pytest.mark.parametrize(("h", "modes"), [(2e-3, 2), (1e-3, 2), (1e-3, 0)])
+def test_one_step_of_lag_is_state_after_of_one_torque(h, modes):
+    """The per-step path of a Jacobi master's lag gives what the general one gives, over
+    several samples (the link's predictor keeps a prior from one to the next)."""
+    one, many = _core("paper", modes), _core("paper", modes)
+    x = (1.2, 0.003, 0.8, -0.2)
+    for k in range(5):
+        t = 0.5 + k * h
+        got = one.state_after_one(x, 30.0 - k, h, t)
+        assert got == many.state_after(x, [30.0 - k], h, t)
+        x = tuple(v + 1e-3 for v in got)
