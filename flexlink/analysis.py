@@ -297,12 +297,11 @@ class LoopDesign:
                            if kalman["observer_kind"] == "kalman" else 0)
         link_modes = int(controller.get("state_model_modes",
                                         plant_modes if states == "true" else estimates_model))
+        gain_of = (law["lam"], None, law["coupling_scale"], law["modal_damping"],
+                   law["hub_damping"])
         on_link = bool(predict_steps == 1 and link_modes and link_prediction_used(
-            float(step), nominal_law_gain(law["lam"], None, law["coupling_scale"],
-                                          law["modal_damping"], law["hub_damping"]),
-            link_modes, None, nominal_law_gain(law["lam"], None, law["coupling_scale"],
-                                               law["modal_damping"], law["hub_damping"],
-                                               reaching=True)))
+            float(step), nominal_law_gain(*gain_of), link_modes, None,
+            nominal_law_gain(*gain_of, reaching=True)))
         return cls(step=float(step), plant_modes=int(plant_modes), states=states,
                    observer_poles=poles, **kalman,
                    prediction_estimator=bool(observer.get("prediction_estimator", False)),

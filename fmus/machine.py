@@ -292,7 +292,8 @@ class TableMachine:
         return self._step_entry(current_time, step_size)
 
     def _set_held(self, vrs: list[int], values: list[float]) -> None:
-        """``fmi2SetReal`` of the values the binary held (Python floats it made).
+        """The Real (FMI 3.0: Float64) set of the values the binary held (Python floats it
+        made).
 
         The list of inputs a master sets at every step is checked once, by the guarded
         call; after that, in step complete, it is set as that call sets it (the

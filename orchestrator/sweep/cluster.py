@@ -376,11 +376,13 @@ class ClusterWatch:
         return None
 
     def last_look(self, wait: float = _LAST_LOOK) -> None:
-        """One more answer at the end, waited for up to ``wait`` seconds: a worker lost and
-        replaced between two looks (points faster than :data:`_WATCH_INTERVAL`) is said
-        and counted all the same."""
-        if self.pending is None:
-            self._ask()
+        """One more answer at the end, to a question asked now and waited for up to
+        ``wait`` seconds: a worker lost and replaced between two looks (points faster
+        than :data:`_WATCH_INTERVAL`) is said and counted all the same."""
+        if self.pending is not None:  # asked before the last points ended: not this look
+            self.pending.cancel()
+            self.pending = None
+        self._ask()
         if self.pending is None:
             return
         try:
